@@ -69,7 +69,9 @@ pub(crate) fn pearson_value(x: &[f64], y: &[f64]) -> Option<f64> {
     if is_constant(x) || is_constant(y) {
         return None;
     }
-    pearson_coefficient(x, y)
+    // With two points r is exactly ±1; scipy rounds away the last-ulp error.
+    let r = pearson_coefficient(x, y)?;
+    Some(if x.len() == 2 { r.round() } else { r })
 }
 
 /// Spearman's rho alone, without validation or p-value; `None` when a side is constant.
@@ -91,7 +93,7 @@ pub fn pearson(x: &[f64], y: &[f64]) -> Result<Option<Correlation>, StatsError> 
     let n = x.len();
     if n == 2 {
         return Ok(Some(Correlation {
-            value: r.round(),
+            value: r,
             p_value: 1.0,
         }));
     }
