@@ -20,7 +20,7 @@
 
 use rand::{RngCore, SeedableRng};
 use rand_chacha::ChaCha20Rng;
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 use crate::correlation::{pearson_value, spearman_value};
 use crate::error::{Position, StatsError};
@@ -40,7 +40,7 @@ pub enum ReferenceOutcomes<'a> {
 }
 
 /// Bootstrap settings.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct BootstrapConfig {
     /// Number of resamples (at least 1; 1000-10000 is typical).
     pub resamples: usize,

@@ -128,8 +128,36 @@ fn ece_bin(score: f64) -> usize {
         .unwrap_or(0)
 }
 
-/// Expected calibration error over [`ECE_BINS`] equal-width bins (see module docs).
-fn expected_calibration_error(labels: &[bool], scores: &[f64]) -> f64 {
+/// One bin of the reliability diagram behind the ECE.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct ReliabilityBin {
+    /// Inclusive lower edge `i / 10`.
+    pub lower: f64,
+    /// Upper edge `(i + 1) / 10` (exclusive, except for the last bin).
+    pub upper: f64,
+    /// Samples in the bin.
+    pub count: usize,
+    /// Mean score of the bin (its confidence); `None` when empty.
+    pub mean_score: Option<f64>,
+    /// Fraction of positive labels in the bin (its accuracy); `None` when empty.
+    pub positive_rate: Option<f64>,
+}
+
+/// The 10 equal-width bins of the ECE, for reliability plots (same binning as
+/// [`CalibrationReport::ece`]).
+///
+/// Errors: lengths differ, no samples, or a score not a finite number in [0, 1].
+pub fn reliability_bins(
+    labels: &[bool],
+    scores: &[f64],
+) -> Result<Vec<ReliabilityBin>, StatsError> {
+    same_length("scores", scores.len(), "labels", labels.len())?;
+    at_least("labels", labels.len(), 1)?;
+    unit_interval("scores", scores)?;
+    Ok(bins_unchecked(labels, scores))
+}
+
+fn bins_unchecked(labels: &[bool], scores: &[f64]) -> Vec<ReliabilityBin> {
     let mut count = [0_usize; ECE_BINS];
     let mut score_sum = [0.0_f64; ECE_BINS];
     let mut label_sum = [0.0_f64; ECE_BINS];
@@ -139,12 +167,29 @@ fn expected_calibration_error(labels: &[bool], scores: &[f64]) -> f64 {
         score_sum[bin] += score;
         label_sum[bin] += f64::from(u8::from(label));
     }
-    let n = labels.len() as f64;
     (0..ECE_BINS)
-        .filter(|&b| count[b] > 0)
         .map(|b| {
             let size = count[b] as f64;
-            size / n * (score_sum[b] / size - label_sum[b] / size).abs()
+            let filled = count[b] > 0;
+            ReliabilityBin {
+                lower: b as f64 / ECE_BINS as f64,
+                upper: (b + 1) as f64 / ECE_BINS as f64,
+                count: count[b],
+                mean_score: filled.then(|| score_sum[b] / size),
+                positive_rate: filled.then(|| label_sum[b] / size),
+            }
+        })
+        .collect()
+}
+
+/// Expected calibration error over [`ECE_BINS`] equal-width bins (see module docs).
+fn expected_calibration_error(labels: &[bool], scores: &[f64]) -> f64 {
+    let n = labels.len() as f64;
+    bins_unchecked(labels, scores)
+        .iter()
+        .filter_map(|bin| {
+            let gap = (bin.mean_score? - bin.positive_rate?).abs();
+            Some(bin.count as f64 / n * gap)
         })
         .sum()
 }
@@ -202,6 +247,32 @@ mod tests {
         assert_eq!(report.auroc, Some(1.0));
         assert_eq!(report.best_threshold, Some(0.8));
         assert!((report.ece - 0.15).abs() < 1e-12, "{}", report.ece);
+    }
+
+    #[test]
+    fn reliability_bins_partition_the_samples() {
+        let labels = [false, true, true, false, true];
+        let scores = [0.05, 0.1, 0.15, 0.95, 1.0];
+        let bins = reliability_bins(&labels, &scores).unwrap();
+        assert_eq!(bins.len(), ECE_BINS);
+        assert_eq!(bins.iter().map(|b| b.count).sum::<usize>(), 5);
+        assert_eq!(
+            (bins[0].count, bins[0].mean_score, bins[0].positive_rate),
+            (1, Some(0.05), Some(0.0))
+        );
+        assert_eq!(bins[1].count, 2);
+        assert_eq!(bins[1].positive_rate, Some(1.0));
+        assert_eq!(bins[5].mean_score, None);
+        assert_eq!((bins[9].count, bins[9].positive_rate), (2, Some(0.5)));
+        assert_eq!(bins[9].upper, 1.0);
+        let err = reliability_bins(&labels, &scores[..4]).unwrap_err();
+        assert!(matches!(
+            err,
+            StatsError::LengthMismatch {
+                argument: "scores",
+                ..
+            }
+        ));
     }
 
     #[test]

@@ -40,7 +40,7 @@ mod validation;
 pub use bootstrap::{
     BootstrapConfig, MetricInterval, RankingIntervals, ReferenceOutcomes, paired_bootstrap,
 };
-pub use calibration::{CalibrationReport, calibration};
+pub use calibration::{CalibrationReport, ReliabilityBin, calibration, reliability_bins};
 pub use correlation::{Correlation, pearson, spearman};
 pub use error::{Position, StatsError};
 pub use image_quality::{ImageRef, psnr, psnr_rgb8, ssim, ssim_rgb8};

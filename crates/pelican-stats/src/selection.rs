@@ -2,13 +2,13 @@
 //! evaluator picked actually succeeds, compared with picking one candidate at random and with
 //! an oracle that always picks a successful candidate when the pool has one.
 
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 use crate::error::StatsError;
 use crate::validation::at_least;
 
 /// One Best-of-N trial: the ground-truth outcome of each candidate and the chosen index.
-#[derive(Debug, Clone, PartialEq, Eq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
 pub struct SelectionTrial {
     /// Ground-truth success of every candidate in the pool (at least one candidate).
     pub candidate_success: Vec<bool>,

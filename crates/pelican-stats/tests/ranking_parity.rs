@@ -5,7 +5,8 @@ mod common;
 
 use common::{ErrorTracker, P_VALUE_TOLERANCE, STATISTIC_TOLERANCE, load_cases};
 use pelican_stats::{
-    Correlation, StatsError, kendall_tau_b, mae_pp, mmrv, pearson, ranking_metrics, spearman,
+    Correlation, RankingMetrics, StatsError, kendall_tau_b, mae_pp, mmrv, pearson, ranking_metrics,
+    spearman,
 };
 use serde::Deserialize;
 
@@ -111,34 +112,16 @@ fn mmrv_and_mae_match_the_reference_port() {
         };
         mmrv_tr.check(&case.name, mmrv(&case.x, &case.y).unwrap(), expected_mmrv);
         mae_tr.check(&case.name, mae_pp(&case.x, &case.y).unwrap(), expected_mae);
-        let bundle = ranking_metrics(&case.x, &case.y).unwrap();
+        let separately = RankingMetrics {
+            pearson: pearson(&case.x, &case.y).unwrap(),
+            spearman: spearman(&case.x, &case.y).unwrap(),
+            kendall: kendall_tau_b(&case.x, &case.y).unwrap(),
+            mmrv: mmrv(&case.x, &case.y).unwrap(),
+            mae_pp: mae_pp(&case.x, &case.y).unwrap(),
+        };
         assert_eq!(
-            bundle.pearson,
-            pearson(&case.x, &case.y).unwrap(),
-            "{}",
-            case.name
-        );
-        assert_eq!(
-            bundle.spearman,
-            spearman(&case.x, &case.y).unwrap(),
-            "{}",
-            case.name
-        );
-        assert_eq!(
-            bundle.kendall,
-            kendall_tau_b(&case.x, &case.y).unwrap(),
-            "{}",
-            case.name
-        );
-        assert_eq!(
-            bundle.mmrv,
-            mmrv(&case.x, &case.y).unwrap(),
-            "{}",
-            case.name
-        );
-        assert_eq!(
-            bundle.mae_pp,
-            mae_pp(&case.x, &case.y).unwrap(),
+            ranking_metrics(&case.x, &case.y).unwrap(),
+            separately,
             "{}",
             case.name
         );
