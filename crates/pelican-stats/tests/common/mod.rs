@@ -37,6 +37,8 @@ pub struct ErrorTracker {
     label: &'static str,
     tolerance: f64,
     max_error: f64,
+    worst_case: String,
+    max_relative_error: f64,
     comparisons: usize,
 }
 
@@ -46,6 +48,8 @@ impl ErrorTracker {
             label,
             tolerance,
             max_error: 0.0,
+            worst_case: String::new(),
+            max_relative_error: 0.0,
             comparisons: 0,
         }
     }
@@ -63,7 +67,13 @@ impl ErrorTracker {
             self.label,
             self.tolerance
         );
-        self.max_error = self.max_error.max(error);
+        if error > self.max_error {
+            self.max_error = error;
+            self.worst_case = case.to_string();
+        }
+        if expected != 0.0 {
+            self.max_relative_error = self.max_relative_error.max(error / expected.abs());
+        }
     }
 
     /// Asserts both are `None` or both are within tolerance.
@@ -79,8 +89,8 @@ impl ErrorTracker {
     pub fn report(&self) {
         assert!(self.comparisons > 0, "{}: nothing compared", self.label);
         println!(
-            "{:<28} comparisons {:>4}  max abs error {:.3e}",
-            self.label, self.comparisons, self.max_error
+            "{:<20} comparisons {:>4}  max abs error {:.3e} ({})  max rel error {:.3e}",
+            self.label, self.comparisons, self.max_error, self.worst_case, self.max_relative_error
         );
     }
 }
