@@ -15,12 +15,12 @@
 //! * `ranks` — average ranks and tie groups.
 //! * [`correlation`] — Pearson's r and Spearman's rho with scipy's p-values.
 //! * [`kendall`] — Kendall's tau-b with scipy's exact / asymptotic p-value.
-//! * [`mmrv`] — SimplerEnv's MMRV and MAE in percentage points.
+//! * [`mod@mmrv`] — SimplerEnv's MMRV and MAE in percentage points.
 //! * [`ranking`] — the [`RankingMetrics`] bundle.
 //! * [`intervals`] — [`Interval`] and the Wilson score interval.
 //! * [`bootstrap`] — paired (condition-resampling) bootstrap intervals of every ranking
 //!   metric.
-//! * [`calibration`] — accuracy, balanced accuracy, F1, AUROC, ECE, best threshold.
+//! * [`mod@calibration`] — accuracy, balanced accuracy, F1, AUROC, ECE, best threshold.
 //! * [`selection`] — Best-of-N selection metrics.
 //! * [`image_quality`] — PSNR and SSIM as scikit-image computes them.
 
