@@ -160,10 +160,9 @@ pub(crate) fn exact_p(n: usize, concordant: u64) -> f64 {
 }
 
 /// Twice the probability that a random permutation of n has at most c inversions, from the
-/// cumulative-sum recurrence of the Mahonian numbers (scaled by 1/j per step when n! would
-/// overflow, exactly as scipy does).
+/// cumulative-sum recurrence of the Mahonian numbers, as scipy computes it. Only reached for
+/// n <= 33 (larger n goes exact only with c <= 1), so n! stays far from overflow.
 fn mahonian_tail(n: usize, c: usize) -> f64 {
-    let scaled = n >= 171;
     let mut counts = vec![0.0_f64; c + 1];
     counts[0] = 1.0;
     counts[1] = 1.0;
@@ -171,7 +170,7 @@ fn mahonian_tail(n: usize, c: usize) -> f64 {
         let mut running = 0.0;
         for value in counts.iter_mut() {
             running += *value;
-            *value = if scaled { running / j as f64 } else { running };
+            *value = running;
         }
         if j <= c {
             // Descending, so counts[k - j] still holds this step's cumulative value.
@@ -180,12 +179,7 @@ fn mahonian_tail(n: usize, c: usize) -> f64 {
             }
         }
     }
-    let sum: f64 = counts.iter().sum();
-    if scaled {
-        sum
-    } else {
-        2.0 * sum / factorial(n as u64)
-    }
+    2.0 * counts.iter().sum::<f64>() / factorial(n as u64)
 }
 
 #[cfg(test)]
