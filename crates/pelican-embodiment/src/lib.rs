@@ -1,0 +1,40 @@
+//! Embodiment layer of pelican (report Sec. 3.2 and Sec. 4.9; DESIGN.md "Contracts").
+//!
+//! Turns robot configurations into the two synchronized action conditions of the world model:
+//! the 28-d unified action value and the camera-aligned, URDF-rendered skeleton action video.
+//!
+//! Module map:
+//! - [`error`]: the crate's one error enum.
+//! - [`urdf_model`]: the kinematic tree read from a URDF with urdf-rs; URDF joint order; limit
+//!   checks.
+//! - [`fk`]: forward kinematics of every link (nalgebra), and the `pelican fk` report.
+//! - [`layout`]: the unified 28-d layout and Psi (pack / unpack, slot mask).
+//! - [`registry`]: the robot registry under `robots/` (URDF + `robot.toml`), registry queries.
+//! - [`camera`]: pinhole + Brown-Conrady projection with OpenCV axes.
+//! - [`raster`]: anti-aliased RGB8 lines and discs that touch only pixels near primitives.
+//! - [`render`]: the skeleton action-video renderer (black background or overlay).
+//! - [`video_io`]: PNG and GIF writers and `pelican render`'s render-to-directory.
+//! - [`chunk`]: chunk interpolation and action-value encoder inputs.
+//! - [`ik`]: damped-least-squares IK and Cartesian retargeting between robots.
+
+pub mod camera;
+pub mod chunk;
+pub mod error;
+pub mod fk;
+pub mod ik;
+pub mod layout;
+pub mod raster;
+pub mod registry;
+pub mod render;
+pub mod urdf_model;
+pub mod video_io;
+
+pub use camera::{Camera, CameraSpec};
+pub use error::{EmbodimentError, Result};
+pub use fk::{FkReport, LinkPoseReport, fk_report_from_urdf};
+pub use layout::{Side, UNIFIED_DIM, UnifiedMapping, UnifiedRow};
+pub use raster::Canvas;
+pub use registry::{Registry, Robot, RobotDescription};
+pub use render::{ActionRows, RenderStyle, SkeletonRenderer, render_action_video, render_overlay};
+pub use urdf_model::{Clamp, KinematicModel};
+pub use video_io::{RenderOutput, render_to_dir, write_gif, write_png};
