@@ -1,0 +1,189 @@
+//! Small building blocks shared by the vision and text towers: a linear layer that always runs
+//! as one 2-D GEMM, norms that compute in f32 like transformers does, and weight lookup with
+//! errors that name the missing tensor.
+
+use std::collections::HashMap;
+
+use candle_core::{DType, Device, Tensor};
+
+use super::error::EvaluatorError;
+
+/// All weights of a model, by their safetensors name, already in the compute dtype.
+#[derive(Debug)]
+pub struct Weights {
+    tensors: HashMap<String, Tensor>,
+    dtype: DType,
+    device: Device,
+}
+
+impl Weights {
+    /// Wraps a name -> tensor map; every tensor is converted to `dtype` on `device`.
+    pub fn new(
+        tensors: HashMap<String, Tensor>,
+        dtype: DType,
+        device: &Device,
+    ) -> Result<Self, EvaluatorError> {
+        let mut out = HashMap::with_capacity(tensors.len());
+        for (name, t) in tensors {
+            out.insert(name, t.to_device(device)?.to_dtype(dtype)?);
+        }
+        Ok(Self {
+            tensors: out,
+            dtype,
+            device: device.clone(),
+        })
+    }
+
+    pub fn dtype(&self) -> DType {
+        self.dtype
+    }
+
+    pub fn device(&self) -> &Device {
+        &self.device
+    }
+
+    pub fn contains(&self, name: &str) -> bool {
+        self.tensors.contains_key(name)
+    }
+
+    /// The tensor `name`, checked against the expected shape.
+    pub fn get(&self, name: &str, shape: &[usize]) -> Result<Tensor, EvaluatorError> {
+        let t = self
+            .tensors
+            .get(name)
+            .ok_or_else(|| EvaluatorError::weight(name, "missing from the checkpoint"))?;
+        if t.dims() != shape {
+            return Err(EvaluatorError::weight(
+                name,
+                format!("has shape {:?}, expected {shape:?}", t.dims()),
+            ));
+        }
+        Ok(t.clone())
+    }
+}
+
+/// `y = x W^T + b` over the last dimension, run as one GEMM on the flattened input.
+#[derive(Debug, Clone)]
+pub struct Linear {
+    weight_t: Tensor,
+    bias: Option<Tensor>,
+    out_dim: usize,
+}
+
+impl Linear {
+    /// Loads `{prefix}.weight` (out, in) and, if `bias`, `{prefix}.bias` (out).
+    pub fn load(
+        w: &Weights,
+        prefix: &str,
+        in_dim: usize,
+        out_dim: usize,
+        bias: bool,
+    ) -> Result<Self, EvaluatorError> {
+        let weight = w.get(&format!("{prefix}.weight"), &[out_dim, in_dim])?;
+        let bias = if bias {
+            Some(w.get(&format!("{prefix}.bias"), &[out_dim])?)
+        } else {
+            None
+        };
+        Ok(Self::from_weight(weight, bias)?)
+    }
+
+    /// Builds the layer from a (out, in) weight.
+    pub fn from_weight(weight: Tensor, bias: Option<Tensor>) -> candle_core::Result<Self> {
+        let out_dim = weight.dim(0)?;
+        Ok(Self {
+            weight_t: weight.t()?.contiguous()?,
+            bias,
+            out_dim,
+        })
+    }
+
+    pub fn forward(&self, x: &Tensor) -> candle_core::Result<Tensor> {
+        let dims = x.dims().to_vec();
+        let in_dim = *dims.last().unwrap_or(&0);
+        let rows = x.elem_count() / in_dim.max(1);
+        let y = x.reshape((rows, in_dim))?.matmul(&self.weight_t)?;
+        let y = match &self.bias {
+            Some(b) => y.broadcast_add(b)?,
+            None => y,
+        };
+        let mut out_dims = dims;
+        if let Some(last) = out_dims.last_mut() {
+            *last = self.out_dim;
+        }
+        y.reshape(out_dims)
+    }
+}
+
+/// RMSNorm computed in f32 and cast back, as transformers' `Qwen3VLTextRMSNorm`.
+#[derive(Debug, Clone)]
+pub struct RmsNorm {
+    weight: Tensor,
+    eps: f64,
+}
+
+impl RmsNorm {
+    pub fn load(w: &Weights, name: &str, dim: usize, eps: f64) -> Result<Self, EvaluatorError> {
+        Ok(Self {
+            weight: w.get(&format!("{name}.weight"), &[dim])?,
+            eps,
+        })
+    }
+
+    pub fn forward(&self, x: &Tensor) -> candle_core::Result<Tensor> {
+        let dtype = x.dtype();
+        let xf = x.to_dtype(DType::F32)?;
+        let var = xf.sqr()?.mean_keepdim(candle_core::D::Minus1)?;
+        let normed = xf.broadcast_div(&(var + self.eps)?.sqrt()?)?;
+        normed.to_dtype(dtype)?.broadcast_mul(&self.weight)
+    }
+}
+
+/// LayerNorm (eps 1e-6 in Qwen3-VL's vision tower), computed in f32.
+#[derive(Debug, Clone)]
+pub struct LayerNorm {
+    weight: Tensor,
+    bias: Tensor,
+    eps: f64,
+}
+
+impl LayerNorm {
+    pub fn load(w: &Weights, name: &str, dim: usize, eps: f64) -> Result<Self, EvaluatorError> {
+        Ok(Self {
+            weight: w.get(&format!("{name}.weight"), &[dim])?,
+            bias: w.get(&format!("{name}.bias"), &[dim])?,
+            eps,
+        })
+    }
+
+    pub fn forward(&self, x: &Tensor) -> candle_core::Result<Tensor> {
+        let dtype = x.dtype();
+        let xf = x.to_dtype(DType::F32)?;
+        let mean = xf.mean_keepdim(candle_core::D::Minus1)?;
+        let centred = xf.broadcast_sub(&mean)?;
+        let var = centred.sqr()?.mean_keepdim(candle_core::D::Minus1)?;
+        let normed = centred.broadcast_div(&(var + self.eps)?.sqrt()?)?;
+        let w = self.weight.to_dtype(DType::F32)?;
+        let b = self.bias.to_dtype(DType::F32)?;
+        normed.broadcast_mul(&w)?.broadcast_add(&b)?.to_dtype(dtype)
+    }
+}
+
+/// Scaled dot-product attention over (batch, heads, seq, head_dim) tensors with softmax in f32,
+/// as transformers' eager attention. `mask` is added to the scores (0 or -inf), broadcast.
+pub fn attention(
+    q: &Tensor,
+    k: &Tensor,
+    v: &Tensor,
+    mask: Option<&Tensor>,
+) -> candle_core::Result<Tensor> {
+    let head_dim = q.dim(candle_core::D::Minus1)?;
+    let scale = 1.0 / (head_dim as f64).sqrt();
+    let scores = (q.matmul(&k.t()?)? * scale)?.to_dtype(DType::F32)?;
+    let scores = match mask {
+        Some(m) => scores.broadcast_add(m)?,
+        None => scores,
+    };
+    let probs = candle_nn::ops::softmax_last_dim(&scores)?.to_dtype(v.dtype())?;
+    probs.matmul(v)
+}

@@ -1,0 +1,10 @@
+//! candle models of pelican.
+//!
+//! Module map:
+//! - `evaluator` (feature `evaluator`): Qwen3-VL vision + text towers, processor, LoRA merge,
+//!   and the q / p / a heads of the report's VLM evaluator (Sec. 4.1).
+//! - `world_model`, `tokenizer`, `ops`, `train` (feature `world-model`): the action-conditioned
+//!   video DiT of Sec. 3, its video tokenizers, differentiable fused ops and training loops.
+
+#[cfg(feature = "evaluator")]
+pub mod evaluator;
