@@ -1,0 +1,16 @@
+//! One module per subcommand.
+
+mod calibrate;
+mod rank;
+mod serve;
+
+use crate::cli::{Cli, Command};
+use crate::error::CliError;
+
+pub fn run(cli: Cli) -> Result<(), CliError> {
+    match cli.command {
+        Command::Serve(args) => serve::run(args),
+        Command::Rank(args) => rank::run(args),
+        Command::Calibrate(args) => calibrate::run(args),
+    }
+}

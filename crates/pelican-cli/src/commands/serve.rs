@@ -1,0 +1,44 @@
+//! `pelican serve`.
+
+use pelican_server::ServerConfig;
+
+use crate::cli::{LogFormat, ServeArgs};
+use crate::error::CliError;
+
+pub fn run(args: ServeArgs) -> Result<(), CliError> {
+    init_logging(args.log_format);
+    let runtime = tokio::runtime::Builder::new_multi_thread()
+        .enable_all()
+        .build()
+        .map_err(CliError::Runtime)?;
+    runtime.block_on(async move {
+        let listener = tokio::net::TcpListener::bind(args.addr)
+            .await
+            .map_err(|source| CliError::Bind {
+                addr: args.addr,
+                source,
+            })?;
+        let config = ServerConfig {
+            max_message_bytes: args.max_message_bytes,
+            metrics_addr: args.metrics_addr,
+        };
+        pelican_server::serve(config, listener, pelican_server::shutdown::signal()).await?;
+        Ok(())
+    })
+}
+
+/// Logs go to stderr; `RUST_LOG` overrides the default `info` level.
+fn init_logging(format: LogFormat) {
+    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info"));
+    let builder = tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_writer(std::io::stderr);
+    let result = match format {
+        LogFormat::Text => builder.try_init(),
+        LogFormat::Json => builder.json().try_init(),
+    };
+    if let Err(error) = result {
+        eprintln!("logging already initialised: {error}");
+    }
+}

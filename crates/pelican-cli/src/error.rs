@@ -1,0 +1,35 @@
+//! Errors of the command line and their exit codes.
+
+use std::path::PathBuf;
+
+#[derive(Debug, thiserror::Error)]
+pub enum CliError {
+    #[error("cannot read {path}: {source}")]
+    Read {
+        path: PathBuf,
+        source: std::io::Error,
+    },
+    #[error("{path}: {reason}")]
+    Input { path: PathBuf, reason: String },
+    #[error(transparent)]
+    Invalid(#[from] pelican_engine::ValidationError),
+    #[error(transparent)]
+    Engine(#[from] pelican_engine::EngineError),
+    #[error(transparent)]
+    Stats(#[from] pelican_stats::StatsError),
+    #[error(transparent)]
+    Server(#[from] pelican_server::ServerError),
+    #[error("cannot listen on {addr}: {source}")]
+    Bind {
+        addr: std::net::SocketAddr,
+        source: std::io::Error,
+    },
+    #[error("cannot start the async runtime: {0}")]
+    Runtime(std::io::Error),
+}
+
+impl CliError {
+    pub fn exit_code(&self) -> u8 {
+        2
+    }
+}

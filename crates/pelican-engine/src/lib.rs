@@ -1,0 +1,17 @@
+//! pelican's engine: the jobs the service exists for, independent of any wire format.
+//!
+//! Module map:
+//! - [`validation`]: [`ValidationError`], the one error for rejected input; it names the field
+//!   path (as spelled in the API) and the limit that was broken.
+//! - [`ranking`]: policy ranking from success rates (report Sec. 4.6): [`ranking::ValidRankPolicies`]
+//!   is the only way in, so the statistics never see unchecked input.
+//! - [`error`]: [`EngineError`], the domain errors the server maps to gRPC status codes.
+//! - [`components`]: the named components whose absence an RPC reports.
+
+pub mod components;
+pub mod error;
+pub mod ranking;
+pub mod validation;
+
+pub use error::EngineError;
+pub use validation::ValidationError;

@@ -1,0 +1,25 @@
+//! Configuration of a running server.
+
+use std::net::SocketAddr;
+
+/// Default largest gRPC message the server accepts or sends: enough for a 32-candidate
+/// SelectAction with a 480x640 PNG observation, small enough to bound memory per call.
+pub const DEFAULT_MAX_MESSAGE_BYTES: usize = 64 * 1024 * 1024;
+
+#[derive(Debug, Clone)]
+pub struct ServerConfig {
+    /// Largest decoded or encoded message, in bytes; larger requests are refused by tonic
+    /// with OUT_OF_RANGE, naming the size and the limit, before any handler runs.
+    pub max_message_bytes: usize,
+    /// Where Prometheus metrics are served (plain HTTP, `/metrics`); None disables them.
+    pub metrics_addr: Option<SocketAddr>,
+}
+
+impl Default for ServerConfig {
+    fn default() -> Self {
+        Self {
+            max_message_bytes: DEFAULT_MAX_MESSAGE_BYTES,
+            metrics_addr: None,
+        }
+    }
+}

@@ -1,0 +1,24 @@
+//! The gRPC face of pelican (API v1, `proto/pelican/v1/`).
+//!
+//! Module map:
+//! - [`config`]: [`ServerConfig`], every knob of a running server.
+//! - [`server`]: assembles services, health, reflection and limits; serves until shutdown and
+//!   drains in-flight calls.
+//! - [`services`]: one file per proto service; each handler validates into the engine's
+//!   `Valid*` types, calls the engine and converts the answer.
+//! - [`convert`]: proto <-> engine conversions, destructuring every proto message exhaustively so
+//!   a new field fails to compile until it is handled.
+//! - [`status`]: the one exhaustive mapping from engine errors to `tonic::Status`.
+//! - [`observe`]: request metrics and logs shared by every handler.
+//! - [`shutdown`]: SIGINT / SIGTERM as a future.
+
+pub mod config;
+pub mod convert;
+pub mod observe;
+pub mod server;
+pub mod services;
+pub mod shutdown;
+pub mod status;
+
+pub use config::ServerConfig;
+pub use server::{ServerError, serve};

@@ -1,0 +1,114 @@
+//! Server assembly: services with message-size limits, grpc.health.v1 driven by what is
+//! loaded, reflection v1, optional Prometheus metrics, and graceful shutdown that finishes the
+//! calls in flight.
+
+use std::future::Future;
+
+use pelican_proto::v1;
+use tokio::net::TcpListener;
+use tokio_stream::wrappers::TcpListenerStream;
+use tonic::server::NamedService;
+use tonic::transport::Server;
+
+use crate::config::ServerConfig;
+use crate::services::evaluation::EvaluationService;
+use crate::services::pending::{
+    PendingEmbodiments, PendingEvaluator, PendingRollouts, PendingSelection,
+};
+
+/// Failures to start or run the server.
+#[derive(Debug, thiserror::Error)]
+pub enum ServerError {
+    #[error("cannot build the reflection service: {0}")]
+    Reflection(#[from] tonic_reflection::server::Error),
+    #[error("cannot start the Prometheus exporter on {addr}: {reason}")]
+    Metrics { addr: String, reason: String },
+    #[error("gRPC transport failed: {0}")]
+    Transport(#[from] tonic::transport::Error),
+}
+
+/// Installs the Prometheus exporter (plain HTTP on its own port, as operators expect for gRPC
+/// services). Call once per process, inside a tokio runtime.
+pub fn install_metrics(addr: std::net::SocketAddr) -> Result<(), ServerError> {
+    metrics_exporter_prometheus::PrometheusBuilder::new()
+        .with_http_listener(addr)
+        .install()
+        .map_err(|e| ServerError::Metrics {
+            addr: addr.to_string(),
+            reason: e.to_string(),
+        })
+}
+
+/// Serves the pelican API on `listener` until `shutdown` resolves, then stops accepting calls
+/// and waits for the calls in flight to finish.
+pub async fn serve(
+    config: ServerConfig,
+    listener: TcpListener,
+    shutdown: impl Future<Output = ()> + Send,
+) -> Result<(), ServerError> {
+    if let Some(addr) = config.metrics_addr {
+        install_metrics(addr)?;
+    }
+    let limit = config.max_message_bytes;
+
+    let (health_reporter, health_service) = tonic_health::server::health_reporter();
+    // Only services whose backend is loaded report SERVING; load balancers and clients can
+    // wait on the model services.
+    health_reporter
+        .set_serving::<v1::evaluation_server::EvaluationServer<EvaluationService>>()
+        .await;
+    set_not_serving::<v1::embodiments_server::EmbodimentsServer<PendingEmbodiments>>(
+        &health_reporter,
+    )
+    .await;
+    set_not_serving::<v1::rollouts_server::RolloutsServer<PendingRollouts>>(&health_reporter).await;
+    set_not_serving::<v1::evaluator_server::EvaluatorServer<PendingEvaluator>>(&health_reporter)
+        .await;
+    set_not_serving::<v1::selection_server::SelectionServer<PendingSelection>>(&health_reporter)
+        .await;
+
+    let reflection = tonic_reflection::server::Builder::configure()
+        .register_encoded_file_descriptor_set(pelican_proto::FILE_DESCRIPTOR_SET)
+        .register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET)
+        .build_v1()?;
+
+    let local = listener.local_addr().ok();
+    tracing::info!(addr = ?local, max_message_bytes = limit, "pelican serving");
+
+    Server::builder()
+        .add_service(health_service)
+        .add_service(reflection)
+        .add_service(
+            v1::evaluation_server::EvaluationServer::new(EvaluationService)
+                .max_decoding_message_size(limit)
+                .max_encoding_message_size(limit),
+        )
+        .add_service(
+            v1::embodiments_server::EmbodimentsServer::new(PendingEmbodiments)
+                .max_decoding_message_size(limit)
+                .max_encoding_message_size(limit),
+        )
+        .add_service(
+            v1::rollouts_server::RolloutsServer::new(PendingRollouts)
+                .max_decoding_message_size(limit)
+                .max_encoding_message_size(limit),
+        )
+        .add_service(
+            v1::evaluator_server::EvaluatorServer::new(PendingEvaluator)
+                .max_decoding_message_size(limit)
+                .max_encoding_message_size(limit),
+        )
+        .add_service(
+            v1::selection_server::SelectionServer::new(PendingSelection)
+                .max_decoding_message_size(limit)
+                .max_encoding_message_size(limit),
+        )
+        .serve_with_incoming_shutdown(TcpListenerStream::new(listener), shutdown)
+        .await?;
+    tracing::info!("pelican stopped; in-flight calls finished");
+    Ok(())
+}
+
+async fn set_not_serving<S: NamedService>(reporter: &tonic_health::server::HealthReporter) {
+    reporter.set_not_serving::<S>().await;
+}

@@ -1,0 +1,88 @@
+//! Services whose backends are not part of this build yet. They are registered so that clients
+//! see the whole API (and reflection lists it), and every RPC answers UNIMPLEMENTED with a
+//! message naming the missing component instead of inventing an answer.
+
+use std::pin::Pin;
+
+use futures::Stream;
+use pelican_engine::EngineError;
+use pelican_engine::components::Component;
+use pelican_proto::v1;
+use tonic::{Request, Response, Status};
+
+use crate::status;
+
+fn not_built<T>(component: Component) -> Result<T, Status> {
+    Err(status::to_status(EngineError::NotImplemented(component)))
+}
+
+#[derive(Debug, Default, Clone)]
+pub struct PendingEmbodiments;
+
+#[tonic::async_trait]
+impl v1::embodiments_server::Embodiments for PendingEmbodiments {
+    async fn list_robots(
+        &self,
+        _request: Request<v1::ListRobotsRequest>,
+    ) -> Result<Response<v1::ListRobotsResponse>, Status> {
+        not_built(Component::Embodiment)
+    }
+
+    async fn describe_robot(
+        &self,
+        _request: Request<v1::DescribeRobotRequest>,
+    ) -> Result<Response<v1::DescribeRobotResponse>, Status> {
+        not_built(Component::Embodiment)
+    }
+
+    async fn render_action_video(
+        &self,
+        _request: Request<v1::RenderActionVideoRequest>,
+    ) -> Result<Response<v1::RenderActionVideoResponse>, Status> {
+        not_built(Component::Embodiment)
+    }
+}
+
+#[derive(Debug, Default, Clone)]
+pub struct PendingRollouts;
+
+type CandidateStream =
+    Pin<Box<dyn Stream<Item = Result<v1::RolloutCandidate, Status>> + Send + 'static>>;
+
+#[tonic::async_trait]
+impl v1::rollouts_server::Rollouts for PendingRollouts {
+    type GenerateRolloutsStream = CandidateStream;
+
+    async fn generate_rollouts(
+        &self,
+        _request: Request<v1::GenerateRolloutsRequest>,
+    ) -> Result<Response<Self::GenerateRolloutsStream>, Status> {
+        not_built(Component::WorldModel)
+    }
+}
+
+#[derive(Debug, Default, Clone)]
+pub struct PendingEvaluator;
+
+#[tonic::async_trait]
+impl v1::evaluator_server::Evaluator for PendingEvaluator {
+    async fn score_rollouts(
+        &self,
+        _request: Request<v1::ScoreRolloutsRequest>,
+    ) -> Result<Response<v1::ScoreRolloutsResponse>, Status> {
+        not_built(Component::Evaluator)
+    }
+}
+
+#[derive(Debug, Default, Clone)]
+pub struct PendingSelection;
+
+#[tonic::async_trait]
+impl v1::selection_server::Selection for PendingSelection {
+    async fn select_action(
+        &self,
+        _request: Request<v1::SelectActionRequest>,
+    ) -> Result<Response<v1::SelectActionResponse>, Status> {
+        not_built(Component::Selection)
+    }
+}

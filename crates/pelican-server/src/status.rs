@@ -1,0 +1,119 @@
+//! The one mapping from engine errors to gRPC status codes. The `match` is exhaustive with no
+//! wildcard, so a new `EngineError` variant fails to compile here until its code is chosen.
+
+use pelican_engine::EngineError;
+use tonic::{Code, Status};
+
+/// Converts an engine error to the status a client sees. Internal details go to the log, not
+/// to the client.
+pub fn to_status(error: EngineError) -> Status {
+    let message = error.to_string();
+    match error {
+        EngineError::Invalid(_) => Status::invalid_argument(message),
+        EngineError::NotImplemented(_) => Status::unimplemented(message),
+        EngineError::Unavailable { .. } => Status::unavailable(message),
+        EngineError::Overloaded { retry_after_ms, .. } => {
+            let mut status = Status::resource_exhausted(message);
+            // Standard hint that gRPC clients and proxies understand.
+            if let Ok(value) = format!("{}", retry_after_ms.div_ceil(1000).max(1)).parse() {
+                status.metadata_mut().insert("retry-after", value);
+            }
+            status
+        }
+        EngineError::DeadlineExceeded { .. } => Status::deadline_exceeded(message),
+        EngineError::Cancelled { .. } => Status::cancelled(message),
+        EngineError::NotFound { .. } => Status::not_found(message),
+        EngineError::Internal(detail) => {
+            tracing::error!(%detail, "internal error");
+            Status::new(Code::Internal, "internal error; see the server log")
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use pelican_engine::ValidationError;
+    use pelican_engine::components::Component;
+
+    #[test]
+    fn each_error_has_its_code() {
+        let cases = [
+            (
+                EngineError::Invalid(ValidationError::new(
+                    "policies",
+                    "needs at least 2 entries, got 1",
+                )),
+                Code::InvalidArgument,
+            ),
+            (
+                EngineError::NotImplemented(Component::WorldModel),
+                Code::Unimplemented,
+            ),
+            (
+                EngineError::Unavailable {
+                    component: Component::Evaluator,
+                    reason: "no model folder given".into(),
+                },
+                Code::Unavailable,
+            ),
+            (
+                EngineError::Overloaded {
+                    what: "selection queue".into(),
+                    limit: 8,
+                    retry_after_ms: 1500,
+                },
+                Code::ResourceExhausted,
+            ),
+            (
+                EngineError::DeadlineExceeded {
+                    stage: "rollout".into(),
+                },
+                Code::DeadlineExceeded,
+            ),
+            (
+                EngineError::Cancelled {
+                    stage: "rollout".into(),
+                },
+                Code::Cancelled,
+            ),
+            (
+                EngineError::NotFound {
+                    kind: "run",
+                    name: "x".into(),
+                },
+                Code::NotFound,
+            ),
+            (EngineError::Internal("bug".into()), Code::Internal),
+        ];
+        for (error, code) in cases {
+            assert_eq!(to_status(error).code(), code);
+        }
+    }
+
+    #[test]
+    fn messages_name_field_and_component() {
+        let status = to_status(EngineError::Invalid(ValidationError::new(
+            "policies[1].estimated_success_rate",
+            "must be within [0, 1], got 1.5",
+        )));
+        assert_eq!(
+            status.message(),
+            "`policies[1].estimated_success_rate`: must be within [0, 1], got 1.5"
+        );
+        let status = to_status(EngineError::NotImplemented(Component::WorldModel));
+        assert!(
+            status.message().contains("world model"),
+            "{}",
+            status.message()
+        );
+        let status = to_status(EngineError::Overloaded {
+            what: "q".into(),
+            limit: 1,
+            retry_after_ms: 1500,
+        });
+        assert_eq!(status.metadata().get("retry-after").unwrap(), "2");
+        let status = to_status(EngineError::Internal("secret path /x".into()));
+        assert!(!status.message().contains("secret"));
+    }
+}
