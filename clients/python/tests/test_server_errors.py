@@ -1,0 +1,171 @@
+"""Status codes as the client raises them: UNIMPLEMENTED naming the missing component, health,
+deadlines, an unreachable server, and RESOURCE_EXHAUSTED with its retry-after hint."""
+
+from __future__ import annotations
+
+from concurrent import futures
+
+import grpc
+import numpy as np
+import pytest
+
+from conftest import ServerProcess, free_port
+from pelican_client import (
+    SERVICES,
+    Bootstrap,
+    Camera,
+    Checklist,
+    DeadlineExceeded,
+    PelicanClient,
+    ResourceExhausted,
+    ServingStatus,
+    Unavailable,
+    Unimplemented,
+)
+from pelican_client.v1 import selection_pb2, selection_pb2_grpc
+
+CAMERA = Camera(fx=200.0, fy=200.0, cx=32.0, cy=24.0, width=64, height=48, t_cam=np.eye(4))
+OBSERVATION = np.zeros((48, 64, 3), dtype=np.uint8)
+CHUNKS = [np.zeros((5, 28)), np.full((5, 28), 0.01)]
+
+
+def test_health_reports_loaded_components(client):
+    statuses = client.health()
+    assert statuses[""] == ServingStatus.SERVING
+    assert statuses["pelican.v1.Evaluation"] == ServingStatus.SERVING
+    for service in SERVICES:
+        if service != "pelican.v1.Evaluation":
+            assert statuses[service] == ServingStatus.NOT_SERVING, service
+    assert client.health(["pelican.v1.NoSuchService"]) == {
+        "pelican.v1.NoSuchService": ServingStatus.SERVICE_UNKNOWN
+    }
+
+
+@pytest.mark.parametrize(
+    "call, method, component",
+    [
+        (
+            lambda c: c.score_rollouts(
+                [np.zeros((4, 8, 8, 3), np.uint8)], "stack the cube", Checklist(["cube on cube"])
+            ),
+            "pelican.v1.Evaluator/ScoreRollouts",
+            "evaluator backend",
+        ),
+        (
+            lambda c: c.select_action(OBSERVATION, "stack the cube", "franka_panda", CAMERA, CHUNKS),
+            "pelican.v1.Selection/SelectAction",
+            "Best-of-N selection engine",
+        ),
+        (
+            lambda c: list(
+                c.generate_rollouts(OBSERVATION, "stack the cube", "franka_panda", CAMERA, CHUNKS)
+            ),
+            "pelican.v1.Rollouts/GenerateRollouts",
+            "world model backend",
+        ),
+        (lambda c: c.list_robots(), "pelican.v1.Embodiments/ListRobots", "embodiment"),
+        (
+            lambda c: c.start_evaluation(suite_name="demo"),
+            "pelican.v1.Evaluation/StartEvaluation",
+            "evaluation-run engine",
+        ),
+        (
+            lambda c: list(c.watch_evaluation("run-1")),
+            "pelican.v1.Evaluation/WatchEvaluation",
+            "evaluation-run engine",
+        ),
+    ],
+)
+def test_unimplemented_names_the_component(client, call, method, component):
+    with pytest.raises(Unimplemented) as caught:
+        call(client)
+    assert caught.value.code == grpc.StatusCode.UNIMPLEMENTED
+    assert caught.value.method == method
+    assert component in caught.value.message, caught.value.message
+    assert component in str(caught.value)
+
+
+def test_deadline_exceeded(client):
+    # A bootstrap of 2000 resamples over 4 policies x 1000 conditions takes the server well over
+    # a millisecond (grpcio rounds tiny deadlines up to about that), so the deadline passes first.
+    outcomes = np.ones((4, 1000))
+    outcomes[:, ::3] = 0.0
+    outcomes[1, ::5] = 0.0
+    with pytest.raises(DeadlineExceeded) as caught:
+        client.rank_policies(
+            None, [0.1, 0.2, 0.3, 0.4], estimated_outcomes=outcomes,
+            bootstrap=Bootstrap(resamples=2000), timeout=1e-3,
+        )
+    assert caught.value.code == grpc.StatusCode.DEADLINE_EXCEEDED
+    assert caught.value.method == "pelican.v1.Evaluation/RankPolicies"
+
+
+def test_timeouts_must_be_positive(client):
+    with pytest.raises(ValueError, match="timeout must be a finite number of seconds > 0"):
+        client.rank_policies([0.1, 0.2], [0.3, 0.2], timeout=0)
+    with pytest.raises(ValueError, match="timeout"):
+        PelicanClient("127.0.0.1:1", timeout=float("inf"))
+
+
+def test_unreachable_server_is_unavailable():
+    with PelicanClient(f"127.0.0.1:{free_port()}", timeout=5.0) as client:
+        with pytest.raises(Unavailable) as caught:
+            client.rank_policies([0.1, 0.2], [0.3, 0.2])
+        assert caught.value.code == grpc.StatusCode.UNAVAILABLE
+        assert client.wait_until_serving(timeout=0.3) is False
+
+
+class _FullQueueSelection(selection_pb2_grpc.SelectionServicer):
+    """Answers like the pelican server does when its selection queue is full (status.rs):
+    RESOURCE_EXHAUSTED with a `retry-after` trailer in whole seconds. The real server only says
+    this under load, which a test cannot produce on demand with the backends of this build."""
+
+    def SelectAction(self, request, context):
+        context.set_trailing_metadata((("retry-after", "2"),))
+        context.abort(
+            grpc.StatusCode.RESOURCE_EXHAUSTED,
+            "selection queue is at capacity (8); retry in 1500 ms",
+        )
+
+
+def test_resource_exhausted_carries_retry_after():
+    grpc_server = grpc.server(futures.ThreadPoolExecutor(max_workers=1))
+    selection_pb2_grpc.add_SelectionServicer_to_server(_FullQueueSelection(), grpc_server)
+    port = grpc_server.add_insecure_port("127.0.0.1:0")
+    grpc_server.start()
+    try:
+        with PelicanClient(f"127.0.0.1:{port}", timeout=5.0) as client:
+            with pytest.raises(ResourceExhausted) as caught:
+                client.select_action(OBSERVATION, "stack", "franka_panda", CAMERA, CHUNKS)
+    finally:
+        grpc_server.stop(grace=None)
+    assert caught.value.retry_after_s == 2.0
+    assert "at capacity" in caught.value.message
+
+
+def test_sigterm_stops_the_server_with_exit_code_0():
+    process = ServerProcess().start()
+    with PelicanClient(process.target, timeout=10.0) as client:
+        assert client.rank_policies([0.2, 0.8], [0.1, 0.9]).spearman is not None
+    assert process.stop() == 0
+    assert "SIGTERM" in process.log_text()
+
+
+def test_reflection_lists_the_services(server):
+    """grpc.reflection.v1 is served: a raw ListServices call (no reflection package needed)."""
+    channel = grpc.insecure_channel(server.target)
+    try:
+        call = channel.stream_stream(
+            "/grpc.reflection.v1.ServerReflection/ServerReflectionInfo",
+            request_serializer=lambda b: b,
+            response_deserializer=lambda b: b,
+        )
+        # ServerReflectionRequest { list_services = 7: "" } encoded by hand: tag 7, length 0.
+        responses = list(call(iter([b"\x3a\x00"]), timeout=5.0))
+    finally:
+        channel.close()
+    assert len(responses) == 1
+    body = responses[0]
+    for service in SERVICES:
+        assert service.encode() in body, service
+    assert b"grpc.health.v1.Health" in body
