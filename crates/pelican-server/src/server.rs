@@ -36,7 +36,18 @@ pub fn install_metrics(addr: std::net::SocketAddr) -> Result<(), ServerError> {
         .map_err(|e| ServerError::Metrics {
             addr: addr.to_string(),
             reason: e.to_string(),
-        })
+        })?;
+    metrics::describe_counter!(
+        "pelican_grpc_requests_total",
+        "gRPC calls by RPC and status code"
+    );
+    metrics::describe_histogram!(
+        "pelican_grpc_request_seconds",
+        metrics::Unit::Seconds,
+        "gRPC call latency by RPC"
+    );
+    metrics::gauge!("pelican_build_info", "version" => env!("CARGO_PKG_VERSION")).set(1.0);
+    Ok(())
 }
 
 /// Serves the pelican API on `listener` until `shutdown` resolves, then stops accepting calls
