@@ -110,4 +110,10 @@
     <child link="panda_fingertip2"/>
     <origin xyz="0 0 0.045" rpy="0 0 0"/>
   </joint>
+  <link name="panda_tcp"/>
+  <joint name="panda_tcp_joint" type="fixed">
+    <parent link="panda_hand"/>
+    <child link="panda_tcp"/>
+    <origin xyz="0 0 0.1034" rpy="0 0 0"/>
+  </joint>
 </robot>

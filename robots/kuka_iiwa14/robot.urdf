@@ -110,4 +110,10 @@
     <child link="iiwa_fingertip2"/>
     <origin xyz="0 0 0.05" rpy="0 0 0"/>
   </joint>
+  <link name="iiwa_tcp"/>
+  <joint name="iiwa_tcp_joint" type="fixed">
+    <parent link="iiwa_hand"/>
+    <child link="iiwa_tcp"/>
+    <origin xyz="0 0 0.13" rpy="0 0 0"/>
+  </joint>
 </robot>

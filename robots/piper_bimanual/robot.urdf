@@ -101,6 +101,12 @@
     <child link="left_fingertip2"/>
     <origin xyz="0 0 0.06" rpy="0 0 0"/>
   </joint>
+  <link name="left_tcp"/>
+  <joint name="left_tcp_joint" type="fixed">
+    <parent link="left_hand"/>
+    <child link="left_tcp"/>
+    <origin xyz="0 0 0.1" rpy="0 0 0"/>
+  </joint>
   <link name="right_base_link"/>
   <!-- right arm base at y = -0.3 m (bimanual layout, arms 0.6 m apart) -->
   <joint name="right_mount_joint" type="fixed">
@@ -199,5 +205,11 @@
     <parent link="right_finger2"/>
     <child link="right_fingertip2"/>
     <origin xyz="0 0 0.06" rpy="0 0 0"/>
+  </joint>
+  <link name="right_tcp"/>
+  <joint name="right_tcp_joint" type="fixed">
+    <parent link="right_hand"/>
+    <child link="right_tcp"/>
+    <origin xyz="0 0 0.1" rpy="0 0 0"/>
   </joint>
 </robot>

@@ -72,42 +72,48 @@
     <child link="right_hand"/>
     <origin xyz="0 0 0.0245" rpy="0 0 1.5707963268"/>
   </joint>
-  <link name="right_hand"/>
+  <link name="right_gripper_hand"/>
   <!-- 2F-85-class gripper on the right_hand frame -->
-  <joint name="right_hand_joint" type="fixed">
+  <joint name="right_gripper_hand_joint" type="fixed">
     <parent link="right_hand"/>
-    <child link="right_hand"/>
+    <child link="right_gripper_hand"/>
     <origin xyz="0 0 0" rpy="0 0 0"/>
   </joint>
-  <link name="right_finger1"/>
+  <link name="right_gripper_finger1"/>
   <!-- finger 1: opening 0..0.0425 m each side -->
-  <joint name="right_finger_joint1" type="prismatic">
-    <parent link="right_hand"/>
-    <child link="right_finger1"/>
+  <joint name="right_gripper_finger_joint1" type="prismatic">
+    <parent link="right_gripper_hand"/>
+    <child link="right_gripper_finger1"/>
     <origin xyz="0 0 0.08" rpy="0 0 0"/>
     <axis xyz="0 1 0"/>
     <limit lower="0" upper="0.0425" effort="20" velocity="0.2"/>
   </joint>
-  <link name="right_fingertip1"/>
-  <joint name="right_fingertip_joint1" type="fixed">
-    <parent link="right_finger1"/>
-    <child link="right_fingertip1"/>
+  <link name="right_gripper_fingertip1"/>
+  <joint name="right_gripper_fingertip_joint1" type="fixed">
+    <parent link="right_gripper_finger1"/>
+    <child link="right_gripper_fingertip1"/>
     <origin xyz="0 0 0.05" rpy="0 0 0"/>
   </joint>
-  <link name="right_finger2"/>
+  <link name="right_gripper_finger2"/>
   <!-- finger 2: opening 0..0.0425 m each side -->
-  <joint name="right_finger_joint2" type="prismatic">
-    <parent link="right_hand"/>
-    <child link="right_finger2"/>
+  <joint name="right_gripper_finger_joint2" type="prismatic">
+    <parent link="right_gripper_hand"/>
+    <child link="right_gripper_finger2"/>
     <origin xyz="0 0 0.08" rpy="0 0 0"/>
     <axis xyz="0 -1 0"/>
     <limit lower="0" upper="0.0425" effort="20" velocity="0.2"/>
-    <mimic joint="right_finger_joint1" multiplier="1" offset="0"/>
+    <mimic joint="right_gripper_finger_joint1" multiplier="1" offset="0"/>
   </joint>
-  <link name="right_fingertip2"/>
-  <joint name="right_fingertip_joint2" type="fixed">
-    <parent link="right_finger2"/>
-    <child link="right_fingertip2"/>
+  <link name="right_gripper_fingertip2"/>
+  <joint name="right_gripper_fingertip_joint2" type="fixed">
+    <parent link="right_gripper_finger2"/>
+    <child link="right_gripper_fingertip2"/>
     <origin xyz="0 0 0.05" rpy="0 0 0"/>
+  </joint>
+  <link name="right_gripper_tcp"/>
+  <joint name="right_gripper_tcp_joint" type="fixed">
+    <parent link="right_gripper_hand"/>
+    <child link="right_gripper_tcp"/>
+    <origin xyz="0 0 0.13" rpy="0 0 0"/>
   </joint>
 </robot>

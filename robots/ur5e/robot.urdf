@@ -101,4 +101,10 @@
     <child link="ur5e_fingertip2"/>
     <origin xyz="0 0 0.05" rpy="0 0 0"/>
   </joint>
+  <link name="ur5e_tcp"/>
+  <joint name="ur5e_tcp_joint" type="fixed">
+    <parent link="ur5e_hand"/>
+    <child link="ur5e_tcp"/>
+    <origin xyz="0 0 0.13" rpy="0 0 0"/>
+  </joint>
 </robot>

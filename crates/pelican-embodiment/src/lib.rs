@@ -16,6 +16,7 @@
 //! - [`video_io`]: PNG and GIF writers and `pelican render`'s render-to-directory.
 //! - [`chunk`]: chunk interpolation and action-value encoder inputs.
 //! - [`ik`]: damped-least-squares IK and Cartesian retargeting between robots.
+//! - [`motions`]: scripted example motions (Panda pick via IK, bimanual wave).
 
 pub mod camera;
 pub mod chunk;
@@ -23,6 +24,7 @@ pub mod error;
 pub mod fk;
 pub mod ik;
 pub mod layout;
+pub mod motions;
 pub mod raster;
 pub mod registry;
 pub mod render;

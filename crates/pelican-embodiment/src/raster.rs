@@ -2,10 +2,14 @@
 //!
 //! Coverage of a pixel is `clamp(r + 0.5 - d, 0, 1)` where `d` is the distance of the pixel
 //! centre to the primitive and `r` its radius (half the line width): a one-pixel linear ramp at
-//! the edge. Pixel (i, j) has its centre at (i, j), as in OpenCV. Only pixels whose centre can
-//! be covered are visited (per-row exact spans of the convex primitive), and the canvas
-//! remembers which span of each row was written so that the next frame clears only those
-//! pixels instead of the whole image.
+//! the edge. Pixel (i, j) has its centre at (i, j), as in OpenCV. Colours are composited
+//! source-over in 8-bit fixed point.
+//!
+//! Speed (see `benches/render.rs`): only the pixels of each row that the primitive can cover are
+//! visited (row spans whose ends are linear in the row), the per-pixel distance is updated
+//! incrementally and blended without branches, and the canvas remembers which span of each row
+//! was written so that the next frame clears only those pixels instead of the whole image.
+//! (A two-pass vectorized row pipeline was measured slower: spans of 3-5 px lines are too short.)
 
 use crate::error::{Result, invalid};
 
@@ -109,50 +113,20 @@ impl Canvas {
 
     /// Visible row range of a primitive spanning [ymin, ymax] (None when off-screen).
     fn rows(&self, ymin: f32, ymax: f32) -> Option<(usize, usize)> {
-        if !(ymax >= 0.0 && ymin <= (self.height - 1) as f32) {
-            return None;
-        }
-        let y0 = ymin.ceil().max(0.0) as usize;
-        let y1 = (ymax.floor() as usize).min(self.height - 1);
-        (y0 <= y1).then_some((y0, y1))
+        span(ymin, ymax, self.height)
     }
 
     /// Visible pixel range of a row span [xmin, xmax] (None when empty).
     fn cols(&self, xmin: f32, xmax: f32) -> Option<(usize, usize)> {
-        if !(xmax >= 0.0 && xmin <= (self.width - 1) as f32) {
-            return None;
-        }
-        let x0 = xmin.ceil().max(0.0) as usize;
-        let x1 = (xmax.floor() as usize).min(self.width - 1);
-        (x0 <= x1).then_some((x0, x1))
+        span(xmin, xmax, self.width)
     }
 
+    /// The pixels x0..=x1 of row y, marked as drawn.
     #[inline]
-    fn blend_row(
-        &mut self,
-        y: usize,
-        x0: usize,
-        coverage: impl Fn(usize) -> f32,
-        color: Rgb,
-        x1: usize,
-    ) {
+    fn row_pixels(&mut self, y: usize, x0: usize, x1: usize) -> &mut [u8] {
         self.mark(y, x0, x1 + 1);
         let row = y * self.width * 3;
-        let [r, g, b] = color.map(f32::from);
-        let pixels = &mut self.data[row + x0 * 3..row + (x1 + 1) * 3];
-        for (i, px) in pixels.chunks_exact_mut(3).enumerate() {
-            let a = coverage(x0 + i);
-            if a <= 0.0 {
-                continue;
-            }
-            if a >= 1.0 {
-                px.copy_from_slice(&color);
-            } else {
-                px[0] = (f32::from(px[0]) + (r - f32::from(px[0])) * a + 0.5) as u8;
-                px[1] = (f32::from(px[1]) + (g - f32::from(px[1])) * a + 0.5) as u8;
-                px[2] = (f32::from(px[2]) + (b - f32::from(px[2])) * a + 0.5) as u8;
-            }
-        }
+        &mut self.data[row + x0 * 3..row + (x1 + 1) * 3]
     }
 
     /// An anti-aliased filled disc of `radius` pixels centred at (cx, cy).
@@ -164,23 +138,26 @@ impl Canvas {
         let Some((y0, y1)) = self.rows(cy - outer, cy + outer) else {
             return;
         };
+        // pixels with d <= outer - 1 are fully covered: compare squared distances, no sqrt
+        let full2 = if outer > 1.0 {
+            (outer - 1.0) * (outer - 1.0)
+        } else {
+            -1.0
+        };
         for y in y0..=y1 {
             let dy = y as f32 - cy;
-            let half = (outer * outer - dy * dy).max(0.0).sqrt();
+            let dy2 = dy * dy;
+            let half = (outer * outer - dy2).max(0.0).sqrt();
             let Some((x0, x1)) = self.cols(cx - half, cx + half) else {
                 continue;
             };
-            let dy2 = dy * dy;
-            self.blend_row(
-                y,
-                x0,
-                |x| {
-                    let dx = x as f32 - cx;
-                    outer - (dx * dx + dy2).sqrt()
-                },
-                color,
-                x1,
-            );
+            let mut dx = x0 as f32 - cx;
+            for px in self.row_pixels(y, x0, x1).chunks_exact_mut(3) {
+                let d2 = dx * dx + dy2;
+                let coverage = if d2 <= full2 { 1.0 } else { outer - d2.sqrt() };
+                blend(px, color, coverage);
+                dx += 1.0;
+            }
         }
     }
 
@@ -201,62 +178,108 @@ impl Canvas {
         let Some((y0, y1)) = self.rows(a[1].min(b[1]) - outer, a[1].max(b[1]) + outer) else {
             return;
         };
+        // In segment coordinates along = ux rx + uy ry, across = -uy rx + ux ry (rx, ry relative
+        // to a) the capsule lies in the rectangle along in [-outer, len + outer], across in
+        // [-outer, outer]; each row visits only that rectangle's span, whose ends are linear in ry.
+        let along_bounds = RowBounds::new(ux, uy, -outer, len + outer);
+        let across_bounds = RowBounds::new(-uy, ux, -outer, outer);
         for y in y0..=y1 {
-            let yf = y as f32;
-            // Row span of the convex capsule: union of the slab and the two end circles.
-            let mut lo = f32::INFINITY;
-            let mut hi = f32::NEG_INFINITY;
-            for c in [a, b] {
-                let ey = yf - c[1];
-                let h2 = outer * outer - ey * ey;
-                if h2 >= 0.0 {
-                    let h = h2.sqrt();
-                    lo = lo.min(c[0] - h);
-                    hi = hi.max(c[0] + h);
-                }
-            }
-            let ry = yf - a[1];
-            // along = ux (x - ax) + uy ry in [0, len]; across = -uy (x - ax) + ux ry in [-outer, outer]
-            if let Some((s0, s1)) = linear_span(ux, uy * ry, 0.0, len)
-                && let Some((t0, t1)) = linear_span(-uy, ux * ry, -outer, outer)
-            {
-                let (l, h) = (s0.max(t0), s1.min(t1));
-                if l <= h {
-                    lo = lo.min(a[0] + l);
-                    hi = hi.max(a[0] + h);
-                }
-            }
-            let Some((x0, x1)) = self.cols(lo, hi) else {
+            let ry = y as f32 - a[1];
+            let (Some((s0, s1)), Some((t0, t1))) = (along_bounds.at(ry), across_bounds.at(ry))
+            else {
                 continue;
             };
-            self.blend_row(
-                y,
-                x0,
-                |x| {
-                    let rx = x as f32 - a[0];
-                    let along = ux * rx + uy * ry;
-                    let d = if along <= 0.0 {
-                        (rx * rx + ry * ry).sqrt()
-                    } else if along >= len {
-                        let (ex, ey) = (rx - dx, ry - dy);
-                        (ex * ex + ey * ey).sqrt()
-                    } else {
-                        (-uy * rx + ux * ry).abs()
-                    };
-                    outer - d
-                },
-                color,
-                x1,
-            );
+            let Some((x0, x1)) = self.cols(a[0] + s0.max(t0), a[0] + s1.min(t1)) else {
+                continue;
+            };
+            let rx = x0 as f32 - a[0];
+            let mut along = ux * rx + uy * ry;
+            let mut across = -uy * rx + ux * ry;
+            for px in self.row_pixels(y, x0, x1).chunks_exact_mut(3) {
+                let d = if along < 0.0 {
+                    (along * along + across * across).sqrt()
+                } else if along > len {
+                    let e = along - len;
+                    (e * e + across * across).sqrt()
+                } else {
+                    across.abs()
+                };
+                blend(px, color, outer - d);
+                along += ux;
+                across -= uy;
+            }
         }
     }
 }
 
-/// Values of `t` (relative x) with `k * t + c` in [lo, hi]; None when empty.
-fn linear_span(k: f32, c: f32, lo: f32, hi: f32) -> Option<(f32, f32)> {
-    if k.abs() < 1e-9 {
-        return (c >= lo && c <= hi).then_some((f32::NEG_INFINITY, f32::INFINITY));
+/// Source-over blend of `color` at `coverage` (clamped to [0, 1]) into one RGB8 pixel, in
+/// 8-bit fixed point, without branches (coverage 1 writes `color` exactly, 0 keeps the pixel).
+#[inline(always)]
+fn blend(px: &mut [u8], color: Rgb, coverage: f32) {
+    let a = (coverage.clamp(0.0, 1.0) * 256.0) as u32;
+    let keep = 256 - a;
+    for (p, &c) in px.iter_mut().zip(&color) {
+        *p = ((u32::from(*p) * keep + u32::from(c) * a + 128) >> 8) as u8;
     }
-    let (t0, t1) = ((lo - c) / k, (hi - c) / k);
-    Some((t0.min(t1), t0.max(t1)))
+}
+
+/// Integer range [ceil(lo), floor(hi)] clipped to 0..n (None when empty), without libm calls.
+#[inline]
+fn span(lo: f32, hi: f32, n: usize) -> Option<(usize, usize)> {
+    let max = (n - 1) as f32;
+    if !(hi >= 0.0 && lo <= max && lo <= hi) {
+        return None;
+    }
+    let (lo, hi) = (lo.max(0.0), hi.min(max));
+    let mut first = lo as usize;
+    if (first as f32) < lo {
+        first += 1;
+    }
+    let last = hi as usize;
+    (first <= last).then_some((first, last))
+}
+
+/// The rx values with `k * rx + m * ry` in [lo, hi], as a function of ry.
+#[derive(Debug, Clone, Copy)]
+struct RowBounds {
+    /// rx bounds are (lo_base + slope * ry, hi_base + slope * ry) when k != 0.
+    lo_base: f32,
+    hi_base: f32,
+    slope: f32,
+    /// For k = 0: (m, lo, hi), bounds on m * ry alone.
+    flat: Option<(f32, f32, f32)>,
+}
+
+impl RowBounds {
+    fn new(k: f32, m: f32, lo: f32, hi: f32) -> Self {
+        if k.abs() < 1e-6 {
+            return Self {
+                lo_base: 0.0,
+                hi_base: 0.0,
+                slope: 0.0,
+                flat: Some((m, lo, hi)),
+            };
+        }
+        let (a, b) = (lo / k, hi / k);
+        Self {
+            lo_base: a.min(b),
+            hi_base: a.max(b),
+            slope: -m / k,
+            flat: None,
+        }
+    }
+
+    #[inline]
+    fn at(&self, ry: f32) -> Option<(f32, f32)> {
+        match self.flat {
+            Some((m, lo, hi)) => {
+                let v = m * ry;
+                (v >= lo && v <= hi).then_some((f32::NEG_INFINITY, f32::INFINITY))
+            }
+            None => Some((
+                self.lo_base + self.slope * ry,
+                self.hi_base + self.slope * ry,
+            )),
+        }
+    }
 }

@@ -204,6 +204,16 @@ impl<'a> SkeletonRenderer<'a> {
         &self.parts
     }
 
+    /// Kinematic edges drawn, as (parent link, child link), in drawing order.
+    pub fn edges(&self) -> &[(usize, usize)] {
+        &self.edges
+    }
+
+    /// Links drawn as discs, in drawing order.
+    pub fn discs(&self) -> &[usize] {
+        &self.discs
+    }
+
     /// Projected link origins of the last drawn frame (None behind the camera).
     pub fn last_pixels(&self) -> &[Option<[f32; 2]>] {
         &self.pixels
