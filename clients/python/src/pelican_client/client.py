@@ -135,10 +135,12 @@ class PelicanClient:
         convert: Callable[[object], T],
     ) -> T:
         deadline = self._deadline(timeout, self._timeout)
+        started = time.monotonic()
         try:
             response = stub_call(request, timeout=deadline, metadata=self._metadata)
         except grpc.RpcError as error:
-            raise from_rpc_error(error, method) from error
+            passed = time.monotonic() - started >= deadline
+            raise from_rpc_error(error, method, passed) from error
         return convert(response)
 
     def _stream(
@@ -150,12 +152,14 @@ class PelicanClient:
         convert: Callable[[object], T],
     ) -> Iterator[T]:
         deadline = self._deadline(timeout, self._stream_timeout)
+        started = time.monotonic()
         call = stub_call(request, timeout=deadline, metadata=self._metadata)
         try:
             for message in call:
                 yield convert(message)
         except grpc.RpcError as error:
-            raise from_rpc_error(error, method) from error
+            passed = time.monotonic() - started >= deadline
+            raise from_rpc_error(error, method, passed) from error
         finally:
             # A caller that stops iterating early ends the stream on the server too.
             call.cancel()

@@ -111,10 +111,22 @@ def _retry_after(error: grpc.RpcError) -> Optional[float]:
     return None
 
 
-def from_rpc_error(error: grpc.RpcError, method: str) -> PelicanError:
-    """Converts a grpcio error (a ``grpc.Call``) into the matching :class:`PelicanError`."""
+def from_rpc_error(
+    error: grpc.RpcError, method: str, deadline_passed: bool = False
+) -> PelicanError:
+    """Converts a grpcio error (a ``grpc.Call``) into the matching :class:`PelicanError`.
+
+    ``deadline_passed`` says the call's deadline had passed when it failed. tonic servers answer
+    a ``grpc-timeout`` that expires on their side with CANCELLED "Timeout expired", which races
+    with the client's own DEADLINE_EXCEEDED; the client never cancels a call it is still waiting
+    for, so a CANCELLED after the deadline is reported as :class:`DeadlineExceeded`.
+    """
     code = error.code() if hasattr(error, "code") else grpc.StatusCode.UNKNOWN
     message = (error.details() if hasattr(error, "details") else None) or ""
+    if code == grpc.StatusCode.CANCELLED and deadline_passed:
+        return DeadlineExceeded(
+            grpc.StatusCode.DEADLINE_EXCEEDED, f"{message} (the server enforced the deadline)", method
+        )
     if code == grpc.StatusCode.RESOURCE_EXHAUSTED:
         return ResourceExhausted(code, message, method, _retry_after(error))
     return _BY_CODE.get(code, PelicanError)(code, message, method)
