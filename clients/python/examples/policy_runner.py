@@ -1,0 +1,220 @@
+"""A policy-runner loop with Best-of-N action selection (report Sec. 4.7).
+
+Each control step, a toy Gaussian policy proposes M candidate action chunks in the unified
+28-d layout (report Sec. 3.2); the runner sends them with the current camera observation to
+``Selection.SelectAction`` and executes the chunk the server picks. A real runner would grab
+the observation from its camera and send the chunk to its robot; here the "robot" simply
+reaches the chunk's last configuration and the observation is a synthetic frame.
+
+When the server cannot select (UNIMPLEMENTED: its build has no world model or evaluator;
+UNAVAILABLE: it is down or the component is not loaded; RESOURCE_EXHAUSTED or
+DEADLINE_EXCEEDED: busy or slow), the runner says so and executes the policy's own first
+sample, the action it would have taken without pelican, so the robot never waits on the
+service. ``--require-selection`` turns that fallback into an error exit.
+
+    python examples/policy_runner.py --addr 127.0.0.1:50051 --steps 10 --candidates 8
+
+Exit codes: 0 done (with or without selection), 2 selection required but unimplemented,
+3 server unavailable for ``--max-unavailable`` consecutive steps.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from pelican_client import (
+    Camera,
+    Checklist,
+    DeadlineExceeded,
+    PelicanClient,
+    ResourceExhausted,
+    Softmax,
+    TopK,
+    Unavailable,
+    Unimplemented,
+)
+
+UNIFIED_WIDTH = 28
+# Left side of the unified layout: arm joints 0..6, gripper opening at slot 7.
+LEFT_ARM = slice(0, 7)
+LEFT_GRIPPER = 7
+
+EXIT_UNIMPLEMENTED = 2
+EXIT_UNAVAILABLE = 3
+
+
+@dataclass
+class GaussianPolicy:
+    """A toy stochastic policy: chunks drift from the current arm configuration toward a goal,
+    with Gaussian noise accumulated along the chunk so every sample is a smooth path."""
+
+    goal: np.ndarray
+    rows: int
+    step_size: float
+    noise: float
+    rng: np.random.Generator
+
+    def sample(self, state: np.ndarray, count: int) -> list[np.ndarray]:
+        chunks = []
+        for _ in range(count):
+            chunk = np.repeat(state[None, :], self.rows, axis=0)
+            direction = self.goal[LEFT_ARM] - state[LEFT_ARM]
+            progress = np.linspace(0.0, self.step_size, self.rows)[:, None]
+            jitter = np.cumsum(self.rng.normal(0.0, self.noise, (self.rows, 7)), axis=0)
+            jitter[0] = 0.0  # row 0 is the current configuration, exactly
+            chunk[:, LEFT_ARM] = state[LEFT_ARM] + progress * direction + jitter
+            gripper = state[LEFT_GRIPPER] + np.cumsum(self.rng.normal(0.0, 0.05, self.rows))
+            gripper[0] = state[LEFT_GRIPPER]
+            chunk[:, LEFT_GRIPPER] = np.clip(gripper, 0.0, 1.0)
+            chunks.append(chunk)
+        return chunks
+
+
+def synthetic_observation(camera: Camera, step: int) -> np.ndarray:
+    """Stands in for a camera frame: a gradient that changes with the step."""
+    ys = np.linspace(0, 255, camera.height, dtype=np.float64)[:, None]
+    xs = np.linspace(0, 255, camera.width, dtype=np.float64)[None, :]
+    frame = np.empty((camera.height, camera.width, 3), dtype=np.uint8)
+    frame[..., 0] = ys.astype(np.uint8).repeat(camera.width, axis=1)
+    frame[..., 1] = xs.astype(np.uint8).repeat(camera.height, axis=0)
+    frame[..., 2] = (step * 17) % 256
+    return frame
+
+
+def default_camera(width: int, height: int) -> Camera:
+    """A camera 1.2 m in front of the robot base at 0.5 m height, looking back at it."""
+    # Rows of the reference-to-camera rotation (right-handed, OpenCV axes): camera x (right) =
+    # world +y, camera y (down) = world -z, camera z (forward) = world -x.
+    rotation = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, -1.0], [-1.0, 0.0, 0.0]])
+    position = np.array([1.2, 0.0, 0.5])
+    t_cam = np.eye(4)
+    t_cam[:3, :3] = rotation
+    t_cam[:3, 3] = -rotation @ position
+    focal = 0.9 * width
+    return Camera(fx=focal, fy=focal, cx=width / 2, cy=height / 2, width=width, height=height, t_cam=t_cam)
+
+
+def parse_rule(text: str):
+    if text == "argmax":
+        return "argmax"
+    kind, _, value = text.partition(":")
+    if kind == "softmax" and value:
+        return Softmax(float(value))
+    if kind == "topk" and value:
+        return TopK(int(value))
+    raise argparse.ArgumentTypeError(f"rule must be argmax, softmax:T or topk:K, got {text!r}")
+
+
+def parse_args(argv: list[str] | None) -> argparse.Namespace:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--addr", default="127.0.0.1:50051", help="pelican server host:port")
+    parser.add_argument("--robot", default="franka_panda", help="registry name of the robot")
+    parser.add_argument("--camera-name", help="a registry camera of the robot instead of the built-in one")
+    parser.add_argument("--width", type=int, default=160, help="observation width in pixels")
+    parser.add_argument("--height", type=int, default=120, help="observation height in pixels")
+    parser.add_argument("--instruction", default="pick up the red cube")
+    parser.add_argument("--steps", type=int, default=5, help="control steps to run")
+    parser.add_argument("--candidates", type=int, default=8, help="chunks sampled per step (M)")
+    parser.add_argument("--chunk-rows", type=int, default=9, help="rows per chunk, incl. the current one")
+    parser.add_argument("--noise", type=float, default=0.02, help="policy noise in rad per row")
+    parser.add_argument("--lambda", dest="lambda_", type=float, default=None, help="progress weight in the utility")
+    parser.add_argument("--rule", type=parse_rule, default="argmax", help="argmax, softmax:T or topk:K")
+    parser.add_argument("--budget-ms", type=int, default=0, help="anytime budget per step (0 = wait for all)")
+    parser.add_argument("--timeout", type=float, default=10.0, help="deadline of each call in seconds")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--max-unavailable", type=int, default=3, help="consecutive UNAVAILABLE steps before giving up")
+    parser.add_argument("--require-selection", action="store_true", help="exit 2 instead of falling back when the server cannot select")
+    args = parser.parse_args(argv)
+    for name in ("steps", "candidates", "chunk_rows", "width", "height", "max_unavailable"):
+        if getattr(args, name) < 1:
+            parser.error(f"--{name.replace('_', '-')} must be >= 1")
+    return args
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parse_args(argv)
+    rng = np.random.default_rng(args.seed)
+    camera = default_camera(args.width, args.height)
+    camera_spec = args.camera_name or camera
+    state = np.zeros(UNIFIED_WIDTH)
+    state[LEFT_GRIPPER] = 1.0  # open
+    goal = state.copy()
+    goal[LEFT_ARM] = [0.0, -0.4, 0.0, -2.2, 0.0, 1.8, 0.8]
+    policy = GaussianPolicy(goal=goal, rows=args.chunk_rows, step_size=0.25, noise=args.noise, rng=rng)
+    checklist = Checklist(
+        success_criteria=["the red cube is lifted above the table", "the cube is inside the gripper"],
+        failure_modes=["the cube is pushed off the table", "the gripper closes on nothing"],
+    )
+
+    selected = fallback = unavailable_streak = 0
+    reported: set[str] = set()
+
+    def report_once(kind: str, text: str) -> None:
+        if kind not in reported:
+            reported.add(kind)
+            print(text, flush=True)
+
+    with PelicanClient(args.addr, timeout=args.timeout) as client:
+        for step in range(args.steps):
+            chunks = policy.sample(state, args.candidates)
+            observation = synthetic_observation(camera, step)
+            chosen = 0
+            try:
+                result = client.select_action(
+                    observation, args.instruction, args.robot, camera_spec, chunks,
+                    checklist=checklist, lambda_=args.lambda_, rule=args.rule,
+                    budget_ms=args.budget_ms, seed=args.seed + step,
+                )
+                chosen = result.chosen_index
+                selected += 1
+                unavailable_streak = 0
+                best = result.candidates[chosen].scores
+                print(
+                    f"step {step}: chose candidate {chosen} of {len(chunks)} "
+                    f"(u={best.u:.3f}, q={best.q:.3f}) finished {result.finished_candidates}, "
+                    f"{result.timings.total_ms:.0f} ms{' (cached)' if result.from_cache else ''}",
+                    flush=True,
+                )
+            except Unimplemented as error:
+                if args.require_selection:
+                    print(f"error: the server at {args.addr} cannot select actions "
+                          f"(UNIMPLEMENTED): {error.message}", file=sys.stderr)
+                    return EXIT_UNIMPLEMENTED
+                report_once("unimplemented", (
+                    f"note: the server at {args.addr} cannot select actions (UNIMPLEMENTED): "
+                    f"{error.message}. Executing the policy's first sample each step instead."
+                ))
+                fallback += 1
+            except Unavailable as error:
+                unavailable_streak += 1
+                print(f"step {step}: server at {args.addr} UNAVAILABLE ({error.message}); "
+                      "executing the policy's first sample", flush=True)
+                if unavailable_streak >= args.max_unavailable:
+                    print(f"error: the server was UNAVAILABLE for {unavailable_streak} consecutive "
+                          f"steps; is `pelican serve --addr {args.addr}` running?", file=sys.stderr)
+                    return EXIT_UNAVAILABLE
+                fallback += 1
+            except ResourceExhausted as error:
+                wait = error.retry_after_s or 0.0
+                print(f"step {step}: server busy (RESOURCE_EXHAUSTED: {error.message}); executing the "
+                      f"policy's first sample, next request in {wait:.1f} s", flush=True)
+                fallback += 1
+                time.sleep(min(wait, args.timeout))
+            except DeadlineExceeded:
+                print(f"step {step}: no answer within {args.timeout} s (DEADLINE_EXCEEDED); executing "
+                      "the policy's first sample", flush=True)
+                fallback += 1
+            state = chunks[chosen][-1].copy()  # the simulated robot reaches the chunk's end
+
+    print(f"done: {args.steps} steps, {selected} selected by the server, {fallback} policy fallbacks; "
+          f"final arm configuration {np.round(state[LEFT_ARM], 3).tolist()}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
