@@ -3,12 +3,12 @@
 //! and logits for every position, base model and LoRA-merged model, in f32.
 #![cfg(feature = "evaluator")]
 
-use std::collections::HashMap;
-use std::path::PathBuf;
-
-use candle_core::{DType, Device, Tensor};
+use candle_core::{DType, Device};
 use pelican_models::evaluator::forward_io::read_inputs;
 use pelican_models::evaluator::{LoraAdapter, Qwen3VlConfig, Qwen3VlModel};
+
+mod evaluator_common;
+use evaluator_common::{fixtures, load, max_abs_diff};
 
 const TOL: f32 = 1e-4;
 const CASES: [&str; 6] = [
@@ -20,28 +20,6 @@ const CASES: [&str; 6] = [
     "scoring",
 ];
 const LOGIT_CASES: [&str; 4] = ["text", "image", "video", "image_video"];
-
-fn fixtures() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/evaluator")
-}
-
-fn load(path: PathBuf) -> HashMap<String, Tensor> {
-    candle_core::safetensors::load(&path, &Device::Cpu).unwrap_or_else(|e| panic!("{path:?}: {e}"))
-}
-
-fn max_abs_diff(a: &Tensor, b: &Tensor) -> f32 {
-    assert_eq!(a.dims(), b.dims());
-    (a - b)
-        .unwrap()
-        .abs()
-        .unwrap()
-        .flatten_all()
-        .unwrap()
-        .max(0)
-        .unwrap()
-        .to_scalar()
-        .unwrap()
-}
 
 fn check_model(name: &str, with_lora: bool) {
     let dir = fixtures().join(name);
@@ -72,7 +50,7 @@ fn check_model(name: &str, with_lora: bool) {
     }
     for case in CASES {
         let inputs = read_inputs(&fixtures().join(format!("inputs_{case}.safetensors"))).unwrap();
-        let expected = load(dir.join(format!("out_{case}.safetensors")));
+        let expected = load(&format!("{name}/out_{case}.safetensors"));
         let hidden = model.forward(&inputs).unwrap().squeeze(0).unwrap();
         let d = max_abs_diff(&hidden, &expected[&format!("hidden_{tag}")]);
         println!("{name} {tag} {case}: hidden max|diff| = {d:.2e}");
@@ -109,7 +87,7 @@ fn tiny_b_lora_matches_peft_merge() {
 #[test]
 fn lora_changes_the_outputs_beyond_tolerance() {
     // Guards against a merge that silently does nothing: base and merged outputs differ a lot.
-    let out = load(fixtures().join("tiny_b/out_text.safetensors"));
+    let out = load("tiny_b/out_text.safetensors");
     assert!(max_abs_diff(&out["logits_base"], &out["logits_lora"]) > 1.0);
 }
 

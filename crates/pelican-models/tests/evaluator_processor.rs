@@ -3,21 +3,14 @@
 #![cfg(feature = "evaluator")]
 
 use std::collections::HashMap;
-use std::path::PathBuf;
 
-use candle_core::{DType, Device, Tensor};
+use candle_core::{DType, Tensor};
 use pelican_models::evaluator::image_ops::RgbFrame;
 use pelican_models::evaluator::processor::{Content, Message, Part, Qwen3VlProcessor, VideoClip};
 use serde_json::Value;
 
-fn fixtures() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/evaluator")
-}
-
-fn frame(t: &Tensor) -> RgbFrame {
-    let (h, w, _) = t.dims3().unwrap();
-    RgbFrame::new(w, h, t.flatten_all().unwrap().to_vec1::<u8>().unwrap()).unwrap()
-}
+mod evaluator_common;
+use evaluator_common::{fixtures, frame, load, spec};
 
 fn messages(spec: &Value, tensors: &HashMap<String, Tensor>, fps: f64) -> Vec<Message> {
     let (mut ni, mut nv) = (0, 0);
@@ -59,7 +52,9 @@ fn messages(spec: &Value, tensors: &HashMap<String, Tensor>, fps: f64) -> Vec<Me
                         })
                         .collect(),
                 ),
-                other => panic!("content {other:?}"),
+                other @ (Value::Null | Value::Bool(_) | Value::Number(_) | Value::Object(_)) => {
+                    panic!("content {other:?}")
+                }
             };
             Message {
                 role: m["role"].as_str().unwrap().to_string(),
@@ -94,9 +89,7 @@ fn max_diff(a: &[f32], b: &Tensor) -> f32 {
 
 #[test]
 fn processor_matches_transformers_on_every_fixture_input() {
-    let spec: Value =
-        serde_json::from_str(&std::fs::read_to_string(fixtures().join("inputs.json")).unwrap())
-            .unwrap();
+    let spec = spec();
     let fps = spec["_meta"]["video_fps"].as_f64().unwrap();
     let proc = Qwen3VlProcessor::load(&fixtures().join("tiny_a/model")).unwrap();
     for case in [
@@ -107,11 +100,7 @@ fn processor_matches_transformers_on_every_fixture_input() {
         "resized",
         "scoring",
     ] {
-        let t = candle_core::safetensors::load(
-            fixtures().join(format!("inputs_{case}.safetensors")),
-            &Device::Cpu,
-        )
-        .unwrap();
+        let t = load(&format!("inputs_{case}.safetensors"));
         let out = proc.process(&messages(&spec[case], &t, fps)).unwrap();
         assert_eq!(
             out.text,

@@ -3,28 +3,16 @@
 //! the same prompt, prefix sharing changes nothing, and scores follow the heads and utility.
 #![cfg(feature = "evaluator")]
 
-use std::path::PathBuf;
-
 use candle_core::{DType, Device, IndexOp, Tensor};
 use pelican_models::evaluator::heads::{EvaluatorHeads, ScoreOverrides, UtilityConfig};
 use pelican_models::evaluator::{Checklist, Evaluator, EvaluatorConfig, RgbFrame};
-use serde_json::Value;
-
-fn fixtures() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/evaluator")
-}
-
-fn frame(t: &Tensor) -> RgbFrame {
-    let (h, w, _) = t.dims3().unwrap();
-    RgbFrame::new(w, h, t.flatten_all().unwrap().to_vec1::<u8>().unwrap()).unwrap()
-}
+mod evaluator_common;
+use evaluator_common::{fixtures, frame, load, max_abs_diff, spec};
 
 /// A 31-frame video whose even frames are the fixture's 16 sampled frames (odd frames are
 /// `filler`), so that uniform sampling of 16 frames picks exactly the fixture's frames.
 fn episode(filler: u8) -> (Vec<RgbFrame>, Tensor) {
-    let t =
-        candle_core::safetensors::load(fixtures().join("inputs_scoring.safetensors"), &Device::Cpu)
-            .unwrap();
+    let t = load("inputs_scoring.safetensors");
     let raw = t["raw_video_0"].clone();
     let mut frames = Vec::new();
     for i in 0..31 {
@@ -35,11 +23,7 @@ fn episode(filler: u8) -> (Vec<RgbFrame>, Tensor) {
             frames.push(RgbFrame::new(f.width, f.height, vec![filler; f.data.len()]).unwrap());
         }
     }
-    let expected = candle_core::safetensors::load(
-        fixtures().join("tiny_a/out_scoring.safetensors"),
-        &Device::Cpu,
-    )
-    .unwrap();
+    let expected = load("tiny_a/out_scoring.safetensors");
     let h = expected["hidden_lora"].clone();
     let last = h.dim(0).unwrap() - 1;
     (frames, h.i(last).unwrap())
@@ -63,9 +47,7 @@ fn heads(dir: &std::path::Path, d: usize) {
 }
 
 fn evaluator(heads_dir: &std::path::Path) -> Evaluator {
-    let spec: Value =
-        serde_json::from_str(&std::fs::read_to_string(fixtures().join("inputs.json")).unwrap())
-            .unwrap();
+    let spec = spec();
     let config = EvaluatorConfig {
         utility: UtilityConfig {
             lambda: 0.3,
@@ -88,9 +70,7 @@ fn evaluator(heads_dir: &std::path::Path) -> Evaluator {
 }
 
 fn checklist() -> (String, Checklist) {
-    let spec: Value =
-        serde_json::from_str(&std::fs::read_to_string(fixtures().join("inputs.json")).unwrap())
-            .unwrap();
+    let spec = spec();
     let m = &spec["_meta"];
     let list = |k: &str| {
         m[k].as_array()
@@ -106,19 +86,6 @@ fn checklist() -> (String, Checklist) {
             failure: list("scoring_failure"),
         },
     )
-}
-
-fn max_abs(a: &Tensor, b: &Tensor) -> f32 {
-    (a - b)
-        .unwrap()
-        .abs()
-        .unwrap()
-        .flatten_all()
-        .unwrap()
-        .max(0)
-        .unwrap()
-        .to_scalar()
-        .unwrap()
 }
 
 #[test]
@@ -139,17 +106,17 @@ fn pipeline_hidden_matches_transformers_with_and_without_prefix_sharing() {
     let plain = ev
         .last_hidden(&videos, &instruction, &checklist, false)
         .unwrap();
-    let d = max_abs(&shared.i(0).unwrap(), &expected);
+    let d = max_abs_diff(&shared.i(0).unwrap(), &expected);
     println!(
         "pipeline vs transformers: {d:.2e}; shared vs plain: {:.2e}",
-        max_abs(&shared, &plain)
+        max_abs_diff(&shared, &plain)
     );
     assert!(d <= 1e-4, "last hidden differs from transformers by {d}");
-    assert!(max_abs(&shared, &plain) <= 1e-4);
+    assert!(max_abs_diff(&shared, &plain) <= 1e-4);
     // the odd frames are never sampled: a different filler gives the same state.
-    assert!(max_abs(&shared.i(2).unwrap(), &expected) <= 1e-4);
+    assert!(max_abs_diff(&shared.i(2).unwrap(), &expected) <= 1e-4);
     // a reversed video is a different input.
-    assert!(max_abs(&shared.i(1).unwrap(), &expected) > 1e-2);
+    assert!(max_abs_diff(&shared.i(1).unwrap(), &expected) > 1e-2);
 }
 
 #[test]
@@ -161,7 +128,7 @@ fn scores_follow_heads_and_overrides() {
     let (video, expected) = episode(0);
     let scores = ev
         .score(
-            &[video.clone()],
+            std::slice::from_ref(&video),
             &instruction,
             &checklist,
             &ScoreOverrides::default(),

@@ -10,7 +10,7 @@ use std::path::Path;
 
 use serde::Deserialize;
 
-use super::error::EvaluatorError;
+use super::error::{EvaluatorError, read_text};
 
 /// Vision tower hyper-parameters (`vision_config`).
 #[derive(Debug, Clone, PartialEq)]
@@ -142,10 +142,7 @@ impl Qwen3VlConfig {
     /// Reads `dir/config.json`.
     pub fn from_dir(dir: &Path) -> Result<Self, EvaluatorError> {
         let path = dir.join("config.json");
-        let text = std::fs::read_to_string(&path).map_err(|e| EvaluatorError::Io {
-            path: path.clone(),
-            source: e,
-        })?;
+        let text = read_text(&path)?;
         Self::from_json(&text)
     }
 
@@ -192,7 +189,7 @@ impl Qwen3VlConfig {
             ));
         }
         let num_key_value_heads = t.num_key_value_heads.unwrap_or(t.num_attention_heads);
-        if num_key_value_heads == 0 || t.num_attention_heads % num_key_value_heads != 0 {
+        if num_key_value_heads == 0 || !t.num_attention_heads.is_multiple_of(num_key_value_heads) {
             return Err(invalid(
                 "text_config.num_key_value_heads",
                 format!(
@@ -259,7 +256,7 @@ impl Qwen3VlConfig {
 
 impl VisionConfig {
     fn check(&self, text: &TextConfig) -> Result<(), EvaluatorError> {
-        if self.num_heads == 0 || self.hidden_size % self.num_heads != 0 {
+        if self.num_heads == 0 || !self.hidden_size.is_multiple_of(self.num_heads) {
             return Err(invalid(
                 "vision_config.num_heads",
                 format!(
@@ -268,7 +265,7 @@ impl VisionConfig {
                 ),
             ));
         }
-        if (self.hidden_size / self.num_heads) % 4 != 0 {
+        if !(self.hidden_size / self.num_heads).is_multiple_of(4) {
             return Err(invalid(
                 "vision_config.num_heads",
                 "the vision head dim must be a multiple of 4 for its 2-D rotary embedding",

@@ -1,6 +1,6 @@
 //! The one error type of the evaluator layer.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 /// Everything that can go wrong while loading or running the evaluator.
 #[derive(Debug, thiserror::Error)]
@@ -48,4 +48,12 @@ impl EvaluatorError {
             reason: reason.into(),
         }
     }
+}
+
+/// Reads a whole text file, naming it in the error.
+pub(crate) fn read_text(path: &Path) -> Result<String, EvaluatorError> {
+    std::fs::read_to_string(path).map_err(|e| EvaluatorError::Io {
+        path: path.to_path_buf(),
+        source: e,
+    })
 }

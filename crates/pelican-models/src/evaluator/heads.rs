@@ -21,7 +21,7 @@ use std::path::Path;
 use candle_core::{DType, Device, Tensor};
 use serde::{Deserialize, Serialize};
 
-use super::error::EvaluatorError;
+use super::error::{EvaluatorError, read_text};
 
 /// Number of progress levels (0 = no progress .. 4 = done).
 pub const PROGRESS_LEVELS: usize = 5;
@@ -193,10 +193,7 @@ impl EvaluatorHeads {
     /// Reads `heads.json` and `heads.safetensors` from `dir`.
     pub fn load(dir: &Path) -> Result<Self, EvaluatorError> {
         let meta_path = dir.join("heads.json");
-        let text = std::fs::read_to_string(&meta_path).map_err(|e| EvaluatorError::Io {
-            path: meta_path.clone(),
-            source: e,
-        })?;
+        let text = read_text(&meta_path)?;
         let meta: HeadsMeta = serde_json::from_str(&text).map_err(|e| EvaluatorError::Config {
             field: "heads.json".into(),
             reason: e.to_string(),

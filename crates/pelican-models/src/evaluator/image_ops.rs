@@ -203,47 +203,52 @@ fn clip8(acc: i64, precision: u32) -> u8 {
     (acc >> precision).clamp(0, 255) as u8
 }
 
+/// One separable pass over an `h x w` RGB image: along rows (`horizontal`) to `out` columns,
+/// or along columns to `out` rows.
+fn resample_pass(data: &[u8], h: usize, w: usize, out: usize, horizontal: bool) -> Vec<u8> {
+    let (n_in, lines) = if horizontal { (w, h) } else { (h, w) };
+    let (oh, ow) = if horizontal { (h, out) } else { (out, w) };
+    let src = |line: usize, k: usize| {
+        if horizontal {
+            line * w + k
+        } else {
+            k * w + line
+        }
+    };
+    let dst = |line: usize, k: usize| {
+        if horizontal {
+            line * ow + k
+        } else {
+            k * ow + line
+        }
+    };
+    let t = taps(n_in, out);
+    let bias = 1i64 << (t.precision - 1);
+    let mut res = vec![0u8; oh * ow * 3];
+    for line in 0..lines {
+        for (o, weights) in t.weights.iter().enumerate() {
+            for c in 0..3 {
+                let mut acc = bias;
+                for (k, wt) in weights.iter().enumerate() {
+                    acc += i64::from(*wt) * i64::from(data[src(line, t.start[o] + k) * 3 + c]);
+                }
+                res[dst(line, o) * 3 + c] = clip8(acc, t.precision);
+            }
+        }
+    }
+    res
+}
+
 /// Resizes an RGB frame with antialiased bicubic resampling (horizontal pass, then vertical),
 /// as torch's uint8 `interpolate(mode="bicubic", antialias=True)`. Same size returns a copy.
 pub fn resize_bicubic_aa(frame: &RgbFrame, out_h: usize, out_w: usize) -> RgbFrame {
     let (h, w) = (frame.height, frame.width);
     let mut data = frame.data.clone();
-    let mut cur_w = w;
     if out_w != w {
-        let t = taps(w, out_w);
-        let bias = 1i64 << (t.precision - 1);
-        let mut out = vec![0u8; h * out_w * 3];
-        for y in 0..h {
-            for x in 0..out_w {
-                for c in 0..3 {
-                    let mut acc = bias;
-                    for (k, wt) in t.weights[x].iter().enumerate() {
-                        acc += i64::from(*wt) * i64::from(data[(y * w + t.start[x] + k) * 3 + c]);
-                    }
-                    out[(y * out_w + x) * 3 + c] = clip8(acc, t.precision);
-                }
-            }
-        }
-        data = out;
-        cur_w = out_w;
+        data = resample_pass(&data, h, w, out_w, true);
     }
     if out_h != h {
-        let t = taps(h, out_h);
-        let bias = 1i64 << (t.precision - 1);
-        let mut out = vec![0u8; out_h * cur_w * 3];
-        for y in 0..out_h {
-            for x in 0..cur_w {
-                for c in 0..3 {
-                    let mut acc = bias;
-                    for (k, wt) in t.weights[y].iter().enumerate() {
-                        acc += i64::from(*wt)
-                            * i64::from(data[((t.start[y] + k) * cur_w + x) * 3 + c]);
-                    }
-                    out[(y * cur_w + x) * 3 + c] = clip8(acc, t.precision);
-                }
-            }
-        }
-        data = out;
+        data = resample_pass(&data, h, out_w, out_h, false);
     }
     RgbFrame {
         width: out_w,
@@ -308,7 +313,7 @@ pub fn patchify(
             "frames of one video must share one size",
         ));
     }
-    if h % (patch * merge) != 0 || w % (patch * merge) != 0 {
+    if !h.is_multiple_of(patch * merge) || !w.is_multiple_of(patch * merge) {
         return Err(EvaluatorError::input(
             "frames",
             format!(

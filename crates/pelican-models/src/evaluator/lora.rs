@@ -12,7 +12,7 @@ use std::path::Path;
 use candle_core::{DType, Device, Tensor};
 use serde::Deserialize;
 
-use super::error::EvaluatorError;
+use super::error::{EvaluatorError, read_text};
 
 #[derive(Debug, Deserialize)]
 #[serde(untagged)]
@@ -76,10 +76,7 @@ impl LoraAdapter {
     /// Reads `adapter_config.json` and `adapter_model.safetensors` from `dir`.
     pub fn load(dir: &Path) -> Result<Self, EvaluatorError> {
         let cfg_path = dir.join("adapter_config.json");
-        let text = std::fs::read_to_string(&cfg_path).map_err(|e| EvaluatorError::Io {
-            path: cfg_path.clone(),
-            source: e,
-        })?;
+        let text = read_text(&cfg_path)?;
         let weights_path = dir.join("adapter_model.safetensors");
         if !weights_path.exists() {
             return Err(EvaluatorError::Io {

@@ -7,7 +7,7 @@ use std::path::{Path, PathBuf};
 use candle_core::{DType, Device, Tensor};
 
 use super::config::Qwen3VlConfig;
-use super::error::EvaluatorError;
+use super::error::{EvaluatorError, read_text};
 use super::layers::Weights;
 use super::lora::{LoraAdapter, LoraReport};
 use super::rope_index::{rope_index, token_types};
@@ -46,10 +46,7 @@ pub fn read_checkpoint(dir: &Path) -> Result<HashMap<String, Tensor>, EvaluatorE
     let files: Vec<PathBuf> = if single.exists() {
         vec![single]
     } else if index.exists() {
-        let text = std::fs::read_to_string(&index).map_err(|e| EvaluatorError::Io {
-            path: index.clone(),
-            source: e,
-        })?;
+        let text = read_text(&index)?;
         let json: serde_json::Value =
             serde_json::from_str(&text).map_err(|e| EvaluatorError::Config {
                 field: "model.safetensors.index.json".into(),

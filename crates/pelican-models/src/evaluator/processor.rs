@@ -10,7 +10,7 @@ use candle_core::{Device, Tensor};
 use serde::Deserialize;
 use serde_json::{Value, json};
 
-use super::error::EvaluatorError;
+use super::error::{EvaluatorError, read_text};
 use super::image_ops::{
     Normalise, RgbFrame, patchify, resize_bicubic_aa, smart_resize_image, smart_resize_video,
 };
@@ -147,10 +147,7 @@ fn read_json(path: &Path) -> Result<Option<Value>, EvaluatorError> {
     if !path.exists() {
         return Ok(None);
     }
-    let text = std::fs::read_to_string(path).map_err(|e| EvaluatorError::Io {
-        path: path.to_path_buf(),
-        source: e,
-    })?;
+    let text = read_text(path)?;
     serde_json::from_str(&text)
         .map(Some)
         .map_err(|e| EvaluatorError::Config {
@@ -189,10 +186,7 @@ fn pixel_config(
 fn chat_template(dir: &Path) -> Result<String, EvaluatorError> {
     let jinja = dir.join("chat_template.jinja");
     if jinja.exists() {
-        return std::fs::read_to_string(&jinja).map_err(|e| EvaluatorError::Io {
-            path: jinja,
-            source: e,
-        });
+        return read_text(&jinja);
     }
     let from_value = |v: &Value| -> Option<String> {
         match v.get("chat_template")? {
@@ -201,7 +195,7 @@ fn chat_template(dir: &Path) -> Result<String, EvaluatorError> {
                 .iter()
                 .find(|t| t.get("name").and_then(Value::as_str) == Some("default"))
                 .and_then(|t| t.get("template")?.as_str().map(str::to_string)),
-            _ => None,
+            Value::Null | Value::Bool(_) | Value::Number(_) | Value::Object(_) => None,
         }
     };
     for file in ["chat_template.json", "tokenizer_config.json"] {
@@ -273,7 +267,7 @@ pub fn timestamp_text(t: f64) -> String {
 pub fn timestamps(indices: &[usize], fps: f64, temporal: usize) -> Vec<f64> {
     let mut idx = indices.to_vec();
     if let Some(&last) = idx.last() {
-        while idx.len() % temporal != 0 {
+        while !idx.len().is_multiple_of(temporal) {
             idx.push(last);
         }
     }

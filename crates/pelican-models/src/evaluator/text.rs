@@ -156,10 +156,12 @@ impl Rope {
         let s = positions.first().map_or(0, |p| p[0].len());
         let mut cos = Vec::with_capacity(b * s * half);
         let mut sin = Vec::with_capacity(b * s * half);
+        let axes: Vec<usize> = (0..half).map(axis_of).collect();
         for row in positions {
-            for t in 0..s {
-                for (j, f) in inv_freq.iter().enumerate() {
-                    let angle = row[axis_of(j)][t] as f32 * f;
+            for ((&pt, &ph), &pw) in row[0].iter().zip(&row[1]).zip(&row[2]) {
+                let p = [pt, ph, pw];
+                for (&axis, f) in axes.iter().zip(&inv_freq) {
+                    let angle = p[axis] as f32 * f;
                     cos.push(angle.cos());
                     sin.push(angle.sin());
                 }

@@ -294,7 +294,7 @@ impl VisionTower {
         let m = self.cfg.spatial_merge_size;
         let mut total = 0;
         for g in grids {
-            if g.iter().any(|&x| x == 0) || g[1] % m != 0 || g[2] % m != 0 {
+            if g.contains(&0) || !g[1].is_multiple_of(m) || !g[2].is_multiple_of(m) {
                 return Err(EvaluatorError::input(
                     "grid_thw",
                     format!("{g:?}: entries must be positive and h, w multiples of {m}"),
@@ -379,8 +379,8 @@ impl VisionTower {
         let side = (self.cfg.num_position_embeddings as f64).sqrt() as usize;
         let coords = self.patch_coords(grids);
         let n = coords.len();
-        let mut idx: Vec<Vec<u32>> = vec![Vec::with_capacity(n); 4];
-        let mut wts: Vec<Vec<f32>> = vec![Vec::with_capacity(n); 4];
+        let mut idx: Vec<Vec<u32>> = (0..4).map(|_| Vec::with_capacity(n)).collect();
+        let mut wts: Vec<Vec<f32>> = (0..4).map(|_| Vec::with_capacity(n)).collect();
         for &(r, c, g) in &coords {
             let hy = align_corners_src(side, g[1], r);
             let wx = align_corners_src(side, g[2], c);
