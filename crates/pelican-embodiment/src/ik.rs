@@ -254,12 +254,11 @@ pub fn retarget(
 
 /// Sets every gripper of `robot` in `q` (URDF joint order) to normalised opening `g`.
 fn copy_opening(robot: &Robot, q: &mut [f64], g: f64) {
-    for a in 0..q.len() {
-        let slot = robot.mapping().joint_slots()[a];
+    for (value, &slot) in q.iter_mut().zip(robot.mapping().joint_slots()) {
         if let Some(crate::layout::SlotTarget::Gripper { closed, open, .. }) =
             robot.mapping().slot(slot)
         {
-            q[a] = closed + g.clamp(0.0, 1.0) * (open - closed);
+            *value = closed + g.clamp(0.0, 1.0) * (open - closed);
         }
     }
 }

@@ -73,8 +73,8 @@ fn describe_lists_joints_limits_and_slots() {
     assert_eq!(d.slot_mask.len(), UNIFIED_DIM);
     assert_eq!(d.used_slots.len(), 14);
     assert!(d.cameras.contains(&"front".to_string()));
-    let j = &d.joints[1];
-    assert_eq!((j.lower, j.upper), (Some(0.0), Some(3.14)));
+    let j = &d.joints[0];
+    assert_eq!((j.lower, j.upper), (Some(-2.618), Some(2.618)));
     let json = serde_json::to_value(&d).expect("serialisable");
     assert_eq!(json["joints"][0]["kind"], "revolute");
 }
