@@ -7,7 +7,9 @@
 //!   is the only way in, so the statistics never see unchecked input.
 //! - [`error`]: [`EngineError`], the domain errors the server maps to gRPC status codes.
 //! - [`components`]: the named components whose absence an RPC reports.
+//! - [`backend`]: model backends on dedicated threads behind bounded, batching queues.
 
+pub mod backend;
 pub mod components;
 pub mod error;
 pub mod ranking;
