@@ -96,7 +96,9 @@ def default_camera(width: int, height: int) -> Camera:
     t_cam[:3, :3] = rotation
     t_cam[:3, 3] = -rotation @ position
     focal = 0.9 * width
-    return Camera(fx=focal, fy=focal, cx=width / 2, cy=height / 2, width=width, height=height, t_cam=t_cam)
+    return Camera(
+        fx=focal, fy=focal, cx=width / 2, cy=height / 2, width=width, height=height, t_cam=t_cam
+    )
 
 
 def parse_rule(text: str):
@@ -114,21 +116,42 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--addr", default="127.0.0.1:50051", help="pelican server host:port")
     parser.add_argument("--robot", default="franka_panda", help="registry name of the robot")
-    parser.add_argument("--camera-name", help="a registry camera of the robot instead of the built-in one")
+    parser.add_argument(
+        "--camera-name", help="a registry camera of the robot instead of the built-in one"
+    )
     parser.add_argument("--width", type=int, default=160, help="observation width in pixels")
     parser.add_argument("--height", type=int, default=120, help="observation height in pixels")
     parser.add_argument("--instruction", default="pick up the red cube")
     parser.add_argument("--steps", type=int, default=5, help="control steps to run")
     parser.add_argument("--candidates", type=int, default=8, help="chunks sampled per step (M)")
-    parser.add_argument("--chunk-rows", type=int, default=9, help="rows per chunk, incl. the current one")
+    parser.add_argument(
+        "--chunk-rows", type=int, default=9, help="rows per chunk, incl. the current one"
+    )
     parser.add_argument("--noise", type=float, default=0.02, help="policy noise in rad per row")
-    parser.add_argument("--lambda", dest="lambda_", type=float, default=None, help="progress weight in the utility")
-    parser.add_argument("--rule", type=parse_rule, default="argmax", help="argmax, softmax:T or topk:K")
-    parser.add_argument("--budget-ms", type=int, default=0, help="anytime budget per step (0 = wait for all)")
-    parser.add_argument("--timeout", type=float, default=10.0, help="deadline of each call in seconds")
+    parser.add_argument(
+        "--lambda", dest="lambda_", type=float, default=None, help="progress weight in the utility"
+    )
+    parser.add_argument(
+        "--rule", type=parse_rule, default="argmax", help="argmax, softmax:T or topk:K"
+    )
+    parser.add_argument(
+        "--budget-ms", type=int, default=0, help="anytime budget per step (0 = wait for all)"
+    )
+    parser.add_argument(
+        "--timeout", type=float, default=10.0, help="deadline of each call in seconds"
+    )
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--max-unavailable", type=int, default=3, help="consecutive UNAVAILABLE steps before giving up")
-    parser.add_argument("--require-selection", action="store_true", help="exit 2 instead of falling back when the server cannot select")
+    parser.add_argument(
+        "--max-unavailable",
+        type=int,
+        default=3,
+        help="consecutive UNAVAILABLE steps before giving up",
+    )
+    parser.add_argument(
+        "--require-selection",
+        action="store_true",
+        help="exit 2 instead of falling back when the server cannot select",
+    )
     args = parser.parse_args(argv)
     for name in ("steps", "candidates", "chunk_rows", "width", "height", "max_unavailable"):
         if getattr(args, name) < 1:
@@ -145,9 +168,14 @@ def main(argv: list[str] | None = None) -> int:
     state[LEFT_GRIPPER] = 1.0  # open
     goal = state.copy()
     goal[LEFT_ARM] = [0.0, -0.4, 0.0, -2.2, 0.0, 1.8, 0.8]
-    policy = GaussianPolicy(goal=goal, rows=args.chunk_rows, step_size=0.25, noise=args.noise, rng=rng)
+    policy = GaussianPolicy(
+        goal=goal, rows=args.chunk_rows, step_size=0.25, noise=args.noise, rng=rng
+    )
     checklist = Checklist(
-        success_criteria=["the red cube is lifted above the table", "the cube is inside the gripper"],
+        success_criteria=[
+            "the red cube is lifted above the table",
+            "the cube is inside the gripper",
+        ],
         failure_modes=["the cube is pushed off the table", "the gripper closes on nothing"],
     )
 
@@ -166,9 +194,16 @@ def main(argv: list[str] | None = None) -> int:
             chosen = 0
             try:
                 result = client.select_action(
-                    observation, args.instruction, args.robot, camera_spec, chunks,
-                    checklist=checklist, lambda_=args.lambda_, rule=args.rule,
-                    budget_ms=args.budget_ms, seed=args.seed + step,
+                    observation,
+                    args.instruction,
+                    args.robot,
+                    camera_spec,
+                    chunks,
+                    checklist=checklist,
+                    lambda_=args.lambda_,
+                    rule=args.rule,
+                    budget_ms=args.budget_ms,
+                    seed=args.seed + step,
                 )
                 chosen = result.chosen_index
                 selected += 1
@@ -182,37 +217,57 @@ def main(argv: list[str] | None = None) -> int:
                 )
             except Unimplemented as error:
                 if args.require_selection:
-                    print(f"error: the server at {args.addr} cannot select actions "
-                          f"(UNIMPLEMENTED): {error.message}", file=sys.stderr)
+                    print(
+                        f"error: the server at {args.addr} cannot select actions "
+                        f"(UNIMPLEMENTED): {error.message}",
+                        file=sys.stderr,
+                    )
                     return EXIT_UNIMPLEMENTED
-                report_once("unimplemented", (
-                    f"note: the server at {args.addr} cannot select actions (UNIMPLEMENTED): "
-                    f"{error.message}. Executing the policy's first sample each step instead."
-                ))
+                report_once(
+                    "unimplemented",
+                    (
+                        f"note: the server at {args.addr} cannot select actions (UNIMPLEMENTED): "
+                        f"{error.message}. Executing the policy's first sample each step instead."
+                    ),
+                )
                 fallback += 1
             except Unavailable as error:
                 unavailable_streak += 1
-                print(f"step {step}: server at {args.addr} UNAVAILABLE ({error.message}); "
-                      "executing the policy's first sample", flush=True)
+                print(
+                    f"step {step}: server at {args.addr} UNAVAILABLE ({error.message}); "
+                    "executing the policy's first sample",
+                    flush=True,
+                )
                 if unavailable_streak >= args.max_unavailable:
-                    print(f"error: the server was UNAVAILABLE for {unavailable_streak} consecutive "
-                          f"steps; is `pelican serve --addr {args.addr}` running?", file=sys.stderr)
+                    print(
+                        f"error: the server was UNAVAILABLE for {unavailable_streak} consecutive "
+                        f"steps; is `pelican serve --addr {args.addr}` running?",
+                        file=sys.stderr,
+                    )
                     return EXIT_UNAVAILABLE
                 fallback += 1
             except ResourceExhausted as error:
                 wait = error.retry_after_s or 0.0
-                print(f"step {step}: server busy (RESOURCE_EXHAUSTED: {error.message}); executing the "
-                      f"policy's first sample, next request in {wait:.1f} s", flush=True)
+                print(
+                    f"step {step}: server busy (RESOURCE_EXHAUSTED: {error.message}); executing "
+                    f"the policy's first sample, next request in {wait:.1f} s",
+                    flush=True,
+                )
                 fallback += 1
                 time.sleep(min(wait, args.timeout))
             except DeadlineExceeded:
-                print(f"step {step}: no answer within {args.timeout} s (DEADLINE_EXCEEDED); executing "
-                      "the policy's first sample", flush=True)
+                print(
+                    f"step {step}: no answer within {args.timeout} s (DEADLINE_EXCEEDED); "
+                    "executing the policy's first sample",
+                    flush=True,
+                )
                 fallback += 1
             state = chunks[chosen][-1].copy()  # the simulated robot reaches the chunk's end
 
-    print(f"done: {args.steps} steps, {selected} selected by the server, {fallback} policy fallbacks; "
-          f"final arm configuration {np.round(state[LEFT_ARM], 3).tolist()}")
+    print(
+        f"done: {args.steps} steps, {selected} selected by the server, "
+        f"{fallback} policy fallbacks; final arm configuration {np.round(state[LEFT_ARM], 3).tolist()}"
+    )
     return 0
 
 

@@ -96,10 +96,12 @@ class ServerProcess:
             self.process.send_signal(signal.SIGTERM)
         try:
             return self.process.wait(timeout=STOP_TIMEOUT_S)
-        except subprocess.TimeoutExpired:
+        except subprocess.TimeoutExpired as late:
             self.process.kill()
             self.process.wait()
-            raise AssertionError(f"pelican ignored SIGTERM for {STOP_TIMEOUT_S} s:\n{self.log_text()}")
+            raise AssertionError(
+                f"pelican ignored SIGTERM for {STOP_TIMEOUT_S} s:\n{self.log_text()}"
+            ) from late
         finally:
             self.log.close()
 

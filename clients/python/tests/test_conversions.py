@@ -63,8 +63,14 @@ def test_png_decodes_to_the_same_pixels_with_pillow():
 @pytest.mark.parametrize(
     "value, match",
     [
-        (np.zeros((4, 4, 3), dtype=np.float32), "observation must have dtype uint8 \\(RGB8\\), got float32"),
-        (np.zeros((4, 4), dtype=np.uint8), "observation must have shape \\[H, W, 3\\] \\(RGB\\), got \\(4, 4\\)"),
+        (
+            np.zeros((4, 4, 3), dtype=np.float32),
+            "observation must have dtype uint8 \\(RGB8\\), got float32",
+        ),
+        (
+            np.zeros((4, 4), dtype=np.uint8),
+            "observation must have shape \\[H, W, 3\\] \\(RGB\\), got \\(4, 4\\)",
+        ),
         (np.zeros((4, 4, 4), dtype=np.uint8), "got \\(4, 4, 4\\)"),
         (np.zeros((0, 4, 3), dtype=np.uint8), "at least 1x1"),
         ([[[0, 0, 0]]], "observation must be a numpy array of shape \\[H, W, 3\\], got a list"),
@@ -109,7 +115,9 @@ def test_bad_videos_raise_value_error(value, match):
 
 def test_score_request_takes_a_list_of_videos_and_optional_fields():
     videos = [np.zeros((2, 4, 4, 3), np.uint8), np.ones((3, 4, 4, 3), np.uint8)]
-    request = build.score_request(videos, "open the drawer", Checklist(["drawer open"], ["arm hits"]))
+    request = build.score_request(
+        videos, "open the drawer", Checklist(["drawer open"], ["arm hits"])
+    )
     assert [len(v.frames) for v in request.videos] == [2, 3]
     assert list(request.checklist.success_criteria) == ["drawer open"]
     assert list(request.checklist.failure_modes) == ["arm hits"]
@@ -169,7 +177,9 @@ def test_trajectory_rows_are_row_major_float64():
     assert message.row_width == 28 and len(message.values) == 84
     assert message.values[28] == pytest.approx(float(rows[1, 0]))
     assert not message.clamp_to_limits
-    urdf = trajectory_to_proto("actions", np.zeros((2, 7), dtype=np.int64), "urdf", clamp_to_limits=True)
+    urdf = trajectory_to_proto(
+        "actions", np.zeros((2, 7), dtype=np.int64), "urdf", clamp_to_limits=True
+    )
     assert urdf.layout == common_pb2.ACTION_LAYOUT_URDF_JOINT_ORDER
     assert urdf.row_width == 7 and urdf.clamp_to_limits
 
@@ -177,12 +187,28 @@ def test_trajectory_rows_are_row_major_float64():
 @pytest.mark.parametrize(
     "rows, layout, match",
     [
-        (np.zeros((3, 14)), "unified", "candidates\\[0\\] must have 28 columns in the unified layout, got 14"),
-        (np.zeros(28), "unified", "candidates\\[0\\] must have 2 dimension\\(s\\), got shape \\(28,\\)"),
+        (
+            np.zeros((3, 14)),
+            "unified",
+            "candidates\\[0\\] must have 28 columns in the unified layout, got 14",
+        ),
+        (
+            np.zeros(28),
+            "unified",
+            "candidates\\[0\\] must have 2 dimension\\(s\\), got shape \\(28,\\)",
+        ),
         (np.zeros((0, 7)), "urdf", "at least one row"),
-        (np.zeros((2, 28), dtype=bool), "unified", "must hold real numbers \\(int or float\\), got dtype bool"),
+        (
+            np.zeros((2, 28), dtype=bool),
+            "unified",
+            "must hold real numbers \\(int or float\\), got dtype bool",
+        ),
         (np.zeros((2, 28), dtype=complex), "unified", "got dtype complex128"),
-        (np.array([[0.0] * 27 + [np.inf]]), "unified", "must be finite, got inf at index \\[0, 27\\]"),
+        (
+            np.array([[0.0] * 27 + [np.inf]]),
+            "unified",
+            "must be finite, got inf at index \\[0, 27\\]",
+        ),
         (np.zeros((2, 28)), "joints", "layout must be 'unified' or 'urdf', got 'joints'"),
     ],
 )
@@ -194,9 +220,19 @@ def test_bad_trajectories_raise_value_error(rows, layout, match):
 def test_select_request_carries_every_option():
     chunks = [np.zeros((4, 28)), np.full((4, 28), 0.1)]
     request = build.select_request(
-        rgb(240, 320), "stack the cube", "franka_panda", camera(), chunks,
-        checklist=Checklist(["red cube on blue cube"]), lambda_=0.3, rule=TopK(2),
-        budget_ms=150, interpolate_to=21, seed=9, return_frames=True, frame_format="png",
+        rgb(240, 320),
+        "stack the cube",
+        "franka_panda",
+        camera(),
+        chunks,
+        checklist=Checklist(["red cube on blue cube"]),
+        lambda_=0.3,
+        rule=TopK(2),
+        budget_ms=150,
+        interpolate_to=21,
+        seed=9,
+        return_frames=True,
+        frame_format="png",
     )
     assert request.observation.raw.width == 320
     assert len(request.candidates) == 2 and request.candidates[1].values[0] == pytest.approx(0.1)
@@ -216,18 +252,33 @@ def test_select_request_carries_every_option():
     "kwargs, error, match",
     [
         (dict(candidates=np.zeros((4, 28))), ValueError, "list of \\[rows, width\\] arrays"),
-        (dict(rule="best"), ValueError, "rule must be 'argmax', Softmax\\(temperature\\) or TopK\\(k\\)"),
+        (
+            dict(rule="best"),
+            ValueError,
+            "rule must be 'argmax', Softmax\\(temperature\\) or TopK\\(k\\)",
+        ),
         (dict(rule=TopK(0)), ValueError, "TopK.k must be a positive integer"),
         (dict(budget_ms=-1), ValueError, "budget_ms must be a non-negative integer"),
         (dict(frame_format="gif"), ValueError, "frame_format must be 'raw' or 'png'"),
-        (dict(camera=42), TypeError, "camera must be a Camera, a RegistryCamera or a registry name"),
+        (
+            dict(camera=42),
+            TypeError,
+            "camera must be a Camera, a RegistryCamera or a registry name",
+        ),
         (dict(checklist=["a"]), TypeError, "checklist must be a Checklist or None"),
-        (dict(observation=np.zeros((2, 2, 3), np.float64)), ValueError, "observation must have dtype uint8"),
+        (
+            dict(observation=np.zeros((2, 2, 3), np.float64)),
+            ValueError,
+            "observation must have dtype uint8",
+        ),
     ],
 )
 def test_select_request_errors(kwargs, error, match):
     args = dict(
-        observation=rgb(2, 2), instruction="x", robot="r", camera="cam",
+        observation=rgb(2, 2),
+        instruction="x",
+        robot="r",
+        camera="cam",
         candidates=[np.zeros((2, 28))],
     )
     args.update(kwargs)
@@ -240,15 +291,24 @@ def test_select_request_errors(kwargs, error, match):
 
 def test_rank_request_from_rates_and_outcomes():
     request = build.rank_request(
-        np.array([0.2, 0.7]), [0.3, 0.6], names=["a", "b"],
-        estimated_outcomes=np.array([[0, 1, 0], [1, 1, 0]]), bootstrap=Bootstrap(100, 0.8, 5),
+        np.array([0.2, 0.7]),
+        [0.3, 0.6],
+        names=["a", "b"],
+        estimated_outcomes=np.array([[0, 1, 0], [1, 1, 0]]),
+        bootstrap=Bootstrap(100, 0.8, 5),
     )
     assert [p.name for p in request.policies] == ["a", "b"]
     assert request.policies[1].estimated_success_rate == 0.7
     assert list(request.policies[1].estimated_outcomes) == [1.0, 1.0, 0.0]
     assert list(request.policies[0].reference_outcomes) == []
-    assert (request.bootstrap.resamples, request.bootstrap.confidence, request.bootstrap.seed) == (100, 0.8, 5)
-    only_outcomes = build.rank_request(None, None, estimated_outcomes=[[1, 0]] * 3, reference_outcomes=[[0, 0]] * 3)
+    assert (request.bootstrap.resamples, request.bootstrap.confidence, request.bootstrap.seed) == (
+        100,
+        0.8,
+        5,
+    )
+    only_outcomes = build.rank_request(
+        None, None, estimated_outcomes=[[1, 0]] * 3, reference_outcomes=[[0, 0]] * 3
+    )
     assert len(only_outcomes.policies) == 3
     assert not build.rank_request([0.1, 0.2], [0.3, 0.4]).HasField("bootstrap")
 
@@ -256,14 +316,32 @@ def test_rank_request_from_rates_and_outcomes():
 @pytest.mark.parametrize(
     "kwargs, match",
     [
-        (dict(estimated=[0.1, 0.2], reference=[0.1, 0.2, 0.3]), "reference must have 2 entries \\(one per policy\\), got 3"),
+        (
+            dict(estimated=[0.1, 0.2], reference=[0.1, 0.2, 0.3]),
+            "reference must have 2 entries \\(one per policy\\), got 3",
+        ),
         (dict(estimated=[[0.1, 0.2]], reference=[0.1]), "estimated must have 1 dimension"),
-        (dict(estimated=None, reference=[0.1, 0.2]), "give estimated \\(success rates\\) or estimated_outcomes"),
-        (dict(estimated=[0.1, 0.2], reference=[0.1, 0.2], estimated_outcomes=[[1, 0]] * 3), "estimated_outcomes must have one row per policy \\(2\\)"),
-        (dict(estimated=[0.1, 0.2], reference=[0.1, 0.2], names=["a"]), "names must be a sequence of 2 strings"),
-        (dict(estimated=[0.1, float("nan")], reference=[0.1, 0.2]), "estimated must be finite, got nan at index \\[1\\]"),
+        (
+            dict(estimated=None, reference=[0.1, 0.2]),
+            "give estimated \\(success rates\\) or estimated_outcomes",
+        ),
+        (
+            dict(estimated=[0.1, 0.2], reference=[0.1, 0.2], estimated_outcomes=[[1, 0]] * 3),
+            "estimated_outcomes must have one row per policy \\(2\\)",
+        ),
+        (
+            dict(estimated=[0.1, 0.2], reference=[0.1, 0.2], names=["a"]),
+            "names must be a sequence of 2 strings",
+        ),
+        (
+            dict(estimated=[0.1, float("nan")], reference=[0.1, 0.2]),
+            "estimated must be finite, got nan at index \\[1\\]",
+        ),
         (dict(estimated=["a", "b"], reference=[0.1, 0.2]), "estimated must hold real numbers"),
-        (dict(estimated=[0.1, 0.2], reference=[0.1, 0.2], bootstrap=Bootstrap(resamples=-1)), "bootstrap.resamples must be a non-negative integer"),
+        (
+            dict(estimated=[0.1, 0.2], reference=[0.1, 0.2], bootstrap=Bootstrap(resamples=-1)),
+            "bootstrap.resamples must be a non-negative integer",
+        ),
     ],
 )
 def test_rank_request_errors(kwargs, match):

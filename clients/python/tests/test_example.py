@@ -71,7 +71,16 @@ def test_runner_can_require_selection(server):
 
 
 def test_runner_gives_up_on_an_unavailable_server():
-    done = run("--addr", f"127.0.0.1:{free_port()}", "--steps", "5", "--max-unavailable", "2", "--timeout", "3")
+    done = run(
+        "--addr",
+        f"127.0.0.1:{free_port()}",
+        "--steps",
+        "5",
+        "--max-unavailable",
+        "2",
+        "--timeout",
+        "3",
+    )
     assert done.returncode == 3
     assert done.stdout.count("UNAVAILABLE") == 2
     assert "UNAVAILABLE for 2 consecutive steps" in done.stderr

@@ -46,7 +46,10 @@ def assert_correlation(got: Correlation | None, value: float, p_value: float) ->
         # Ties in both vectors: average ranks, tau-b, asymptotic Kendall p-value.
         ([0.1, 0.35, 0.35, 0.8, 0.62, 0.5], [0.05, 0.3, 0.45, 0.7, 0.72, 0.3]),
         # No ties, small K: exact Kendall p-value.
-        ([0.91, 0.12, 0.55, 0.33, 0.78, 0.04, 0.66, 0.25], [0.8, 0.2, 0.4, 0.45, 0.9, 0.1, 0.5, 0.15]),
+        (
+            [0.91, 0.12, 0.55, 0.33, 0.78, 0.04, 0.66, 0.25],
+            [0.8, 0.2, 0.4, 0.45, 0.9, 0.1, 0.5, 0.15],
+        ),
     ],
 )
 def test_rates_match_scipy(client, estimated, reference):
@@ -98,7 +101,9 @@ def test_per_condition_outcomes_bootstrap_and_wilson(client):
     est = outcome_matrix(1, [0.2, 0.45, 0.6, 0.85], 40)
     ref = outcome_matrix(2, [0.25, 0.4, 0.7, 0.9], 40)
     options = Bootstrap(resamples=400, confidence=0.9, seed=11)
-    result = client.rank_policies(None, None, estimated_outcomes=est, reference_outcomes=ref, bootstrap=options)
+    result = client.rank_policies(
+        None, None, estimated_outcomes=est, reference_outcomes=ref, bootstrap=options
+    )
 
     est_rates, ref_rates = est.mean(axis=1), ref.mean(axis=1)
     spearman = stats.spearmanr(est_rates, ref_rates)
@@ -126,10 +131,15 @@ def test_per_condition_outcomes_bootstrap_and_wilson(client):
     assert spearman_interval is not None and 0 < spearman_interval.defined_resamples <= 400
     assert -1.0 <= spearman_interval.interval.lower <= spearman_interval.interval.upper <= 1.0
 
-    again = client.rank_policies(None, None, estimated_outcomes=est, reference_outcomes=ref, bootstrap=options)
+    again = client.rank_policies(
+        None, None, estimated_outcomes=est, reference_outcomes=ref, bootstrap=options
+    )
     assert again.intervals == intervals
     reseeded = client.rank_policies(
-        None, None, estimated_outcomes=est, reference_outcomes=ref,
+        None,
+        None,
+        estimated_outcomes=est,
+        reference_outcomes=ref,
         bootstrap=Bootstrap(resamples=400, confidence=0.9, seed=12),
     )
     assert reseeded.intervals != intervals
@@ -146,10 +156,22 @@ def test_graded_outcomes_have_no_wilson_interval(client):
 @pytest.mark.parametrize(
     "kwargs, field, detail",
     [
-        (dict(estimated=[0.1, 1.5, 0.3], reference=[0.2, 0.3, 0.4]), "policies[1].estimated_success_rate", "[0, 1]"),
-        (dict(estimated=[0.1, 0.2], reference=[0.2, -0.1]), "policies[1].reference_success_rate", "[0, 1]"),
+        (
+            dict(estimated=[0.1, 1.5, 0.3], reference=[0.2, 0.3, 0.4]),
+            "policies[1].estimated_success_rate",
+            "[0, 1]",
+        ),
+        (
+            dict(estimated=[0.1, 0.2], reference=[0.2, -0.1]),
+            "policies[1].reference_success_rate",
+            "[0, 1]",
+        ),
         (dict(estimated=[0.1], reference=[0.2]), "policies", "2"),
-        (dict(estimated=[0.1, 0.2], reference=[0.2, 0.3], names=["a", "a"]), "policies[1].name", "unique"),
+        (
+            dict(estimated=[0.1, 0.2], reference=[0.2, 0.3], names=["a", "a"]),
+            "policies[1].name",
+            "unique",
+        ),
         (
             dict(estimated=[0.1, 0.2], reference=[0.2, 0.3], bootstrap=Bootstrap(confidence=1.5)),
             "bootstrap.confidence",
@@ -162,7 +184,9 @@ def test_graded_outcomes_have_no_wilson_interval(client):
         ),
         (
             dict(
-                estimated=None, reference=[0.2, 0.3], estimated_outcomes=[[1.0, 0.0], [1.0, 1.0]],
+                estimated=None,
+                reference=[0.2, 0.3],
+                estimated_outcomes=[[1.0, 0.0], [1.0, 1.0]],
                 bootstrap=Bootstrap(resamples=200_000),
             ),
             "bootstrap.resamples",

@@ -99,11 +99,17 @@ def test_robot_description_with_registry_camera():
     message = embodiments_pb2.RobotDescription(
         name="franka_panda",
         sides=[embodiments_pb2.SIDE_LEFT],
-        joints=[embodiments_pb2.JointDescription(name="j1", kind="revolute", lower=-2.9, upper=2.9)],
+        joints=[
+            embodiments_pb2.JointDescription(name="j1", kind="revolute", lower=-2.9, upper=2.9)
+        ],
         unified_slot_mask=[True] * 8 + [False] * 20,
-        grippers=[embodiments_pb2.GripperRange(side=embodiments_pb2.SIDE_LEFT, closed=0.0, open=0.04)],
+        grippers=[
+            embodiments_pb2.GripperRange(side=embodiments_pb2.SIDE_LEFT, closed=0.0, open=0.04)
+        ],
         default_cameras=[
-            embodiments_pb2.NamedCamera(name="front", camera=common_pb2.Camera(registry_name="front"))
+            embodiments_pb2.NamedCamera(
+                name="front", camera=common_pb2.Camera(registry_name="front")
+            )
         ],
         root_link="panda_link0",
     )

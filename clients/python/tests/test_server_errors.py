@@ -22,7 +22,7 @@ from pelican_client import (
     Unavailable,
     Unimplemented,
 )
-from pelican_client.v1 import selection_pb2, selection_pb2_grpc
+from pelican_client.v1 import selection_pb2_grpc
 
 CAMERA = Camera(fx=200.0, fy=200.0, cx=32.0, cy=24.0, width=64, height=48, t_cam=np.eye(4))
 OBSERVATION = np.zeros((48, 64, 3), dtype=np.uint8)
@@ -52,7 +52,9 @@ def test_health_reports_loaded_components(client):
             "evaluator backend",
         ),
         (
-            lambda c: c.select_action(OBSERVATION, "stack the cube", "franka_panda", CAMERA, CHUNKS),
+            lambda c: c.select_action(
+                OBSERVATION, "stack the cube", "franka_panda", CAMERA, CHUNKS
+            ),
             "pelican.v1.Selection/SelectAction",
             "Best-of-N selection engine",
         ),
@@ -93,8 +95,11 @@ def test_deadline_exceeded(client):
     outcomes[1, ::5] = 0.0
     with pytest.raises(DeadlineExceeded) as caught:
         client.rank_policies(
-            None, [0.1, 0.2, 0.3, 0.4], estimated_outcomes=outcomes,
-            bootstrap=Bootstrap(resamples=2000), timeout=1e-3,
+            None,
+            [0.1, 0.2, 0.3, 0.4],
+            estimated_outcomes=outcomes,
+            bootstrap=Bootstrap(resamples=2000),
+            timeout=1e-3,
         )
     assert caught.value.code == grpc.StatusCode.DEADLINE_EXCEEDED
     assert caught.value.method == "pelican.v1.Evaluation/RankPolicies"

@@ -123,6 +123,13 @@ class PelicanClient:
     def __exit__(self, *exc_info: object) -> None:
         self.close()
 
+    def _builder_args(self, arguments: dict) -> dict:
+        """A method's own arguments (its ``locals()`` on entry) for the request builder of the
+        same signature, which takes the client's image encoding instead of the timeout."""
+        arguments = {k: v for k, v in arguments.items() if k not in ("self", "timeout")}
+        arguments["encoding"] = self._encoding
+        return arguments
+
     def _deadline(self, timeout: Optional[float], default: float) -> float:
         return default if timeout is None else _check_timeout("timeout", timeout)
 
@@ -333,24 +340,7 @@ class PelicanClient:
     ) -> results.SelectionResult:
         """Best-of-N selection (Sec. 4.7): imagines each [rows, width] candidate chunk from the
         [H, W, 3] uint8 observation, scores it and picks one by ``rule``."""
-        request = build.select_request(
-            observation,
-            instruction,
-            robot,
-            camera,
-            candidates,
-            layout=layout,
-            checklist=checklist,
-            lambda_=lambda_,
-            rule=rule,
-            budget_ms=budget_ms,
-            interpolate_to=interpolate_to,
-            seed=seed,
-            return_frames=return_frames,
-            frame_format=frame_format,
-            clamp_to_limits=clamp_to_limits,
-            encoding=self._encoding,
-        )
+        request = build.select_request(**self._builder_args(locals()))
         return self._unary(
             "pelican.v1.Selection/SelectAction",
             self._selection.SelectAction,
@@ -377,19 +367,7 @@ class PelicanClient:
         timeout: Optional[float] = None,
     ) -> Iterator[results.RolloutCandidate]:
         """World-model rollouts of each candidate, yielded in completion order (Sec. 3)."""
-        request = build.rollouts_request(
-            initial_frame,
-            instruction,
-            robot,
-            camera,
-            candidates,
-            layout=layout,
-            seed=seed,
-            sampling_steps=sampling_steps,
-            frame_format=frame_format,
-            clamp_to_limits=clamp_to_limits,
-            encoding=self._encoding,
-        )
+        request = build.rollouts_request(**self._builder_args(locals()))
         return self._stream(
             "pelican.v1.Rollouts/GenerateRollouts",
             self._rollouts.GenerateRollouts,
@@ -433,16 +411,7 @@ class PelicanClient:
         timeout: Optional[float] = None,
     ) -> results.RenderedVideo:
         """The skeleton action video of a [rows, width] trajectory (Sec. 3.2)."""
-        request = build.render_request(
-            robot,
-            camera,
-            actions,
-            layout=layout,
-            frame_format=frame_format,
-            overlay_background=overlay_background,
-            clamp_to_limits=clamp_to_limits,
-            encoding=self._encoding,
-        )
+        request = build.render_request(**self._builder_args(locals()))
         return self._unary(
             "pelican.v1.Embodiments/RenderActionVideo",
             self._embodiments.RenderActionVideo,

@@ -125,7 +125,9 @@ def from_rpc_error(
     message = (error.details() if hasattr(error, "details") else None) or ""
     if code == grpc.StatusCode.CANCELLED and deadline_passed:
         return DeadlineExceeded(
-            grpc.StatusCode.DEADLINE_EXCEEDED, f"{message} (the server enforced the deadline)", method
+            grpc.StatusCode.DEADLINE_EXCEEDED,
+            f"{message} (the server enforced the deadline)",
+            method,
         )
     if code == grpc.StatusCode.RESOURCE_EXHAUSTED:
         return ResourceExhausted(code, message, method, _retry_after(error))

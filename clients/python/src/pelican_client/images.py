@@ -64,7 +64,7 @@ def check_rgb8(name: str, image: object) -> np.ndarray:
 
 
 def check_video(name: str, video: object) -> np.ndarray:
-    """Returns ``video`` as a uint8 array of shape [T, H, W, 3] with T >= 1, or raises ValueError."""
+    """Returns ``video`` as uint8 [T, H, W, 3] with T >= 1, or raises ValueError."""
     if not isinstance(video, np.ndarray):
         raise ValueError(
             f"{name} must be a numpy array of shape [T, H, W, 3], got {_describe(video)}"
@@ -99,9 +99,7 @@ def encode_png(rgb: np.ndarray, level: int = 6) -> bytes:
     )
 
 
-def image_to_proto(
-    name: str, image: object, encoding: ImageEncoding = "raw"
-) -> common_pb2.Image:
+def image_to_proto(name: str, image: object, encoding: ImageEncoding = "raw") -> common_pb2.Image:
     """An ``Image`` message: ``RawImage`` by default, or a PNG file in ``encoded``."""
     rgb = check_rgb8(name, image)
     if encoding == "raw":

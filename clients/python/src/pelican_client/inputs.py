@@ -174,7 +174,9 @@ def checklist_to_proto(checklist: Optional[Checklist]) -> Optional[common_pb2.Ch
             raise TypeError(f"checklist.{kind} must be a sequence of strings, not one string")
         for i, item in enumerate(items):
             if not isinstance(item, str):
-                raise TypeError(f"checklist.{kind}[{i}] must be a string, got {type(item).__name__}")
+                raise TypeError(
+                    f"checklist.{kind}[{i}] must be a string, got {type(item).__name__}"
+                )
     return common_pb2.Checklist(
         success_criteria=list(checklist.success_criteria),
         failure_modes=list(checklist.failure_modes),
@@ -198,7 +200,9 @@ class Bootstrap:
         if not isinstance(self.confidence, (int, float, np.floating)) or not np.isfinite(
             self.confidence
         ):
-            raise ValueError(f"bootstrap.confidence must be a finite number, got {self.confidence!r}")
+            raise ValueError(
+                f"bootstrap.confidence must be a finite number, got {self.confidence!r}"
+            )
         return evaluation_pb2.BootstrapOptions(
             resamples=int(self.resamples), confidence=float(self.confidence), seed=int(self.seed)
         )

@@ -172,7 +172,9 @@ def rank_request(
     request = evaluation_pb2.RankPoliciesRequest(policies=policies)
     if bootstrap is not None:
         if not isinstance(bootstrap, Bootstrap):
-            raise TypeError(f"bootstrap must be a Bootstrap or None, got {type(bootstrap).__name__}")
+            raise TypeError(
+                f"bootstrap must be a Bootstrap or None, got {type(bootstrap).__name__}"
+            )
         request.bootstrap.CopyFrom(bootstrap.to_proto())
     return request
 

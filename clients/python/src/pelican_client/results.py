@@ -57,7 +57,10 @@ class StageTimings:
 
 @dataclass(frozen=True)
 class Scores:
-    """Evaluator outputs (report Sec. 4.1): u = a * (q + lambda * (1 - q) * p), success = q >= tau."""
+    """Evaluator outputs (report Sec. 4.1).
+
+    u = a * (q + lambda * (1 - q) * p); success = q >= tau_succ.
+    """
 
     q: float
     p: float
