@@ -266,7 +266,8 @@ def main(argv: list[str] | None = None) -> int:
 
     print(
         f"done: {args.steps} steps, {selected} selected by the server, "
-        f"{fallback} policy fallbacks; final arm configuration {np.round(state[LEFT_ARM], 3).tolist()}"
+        f"{fallback} policy fallbacks; "
+        f"final arm configuration {np.round(state[LEFT_ARM], 3).tolist()}"
     )
     return 0
 
