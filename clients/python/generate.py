@@ -10,7 +10,8 @@ committed files are exactly what the pinned grpcio-tools produces from the curre
 protoc writes imports as ``from pelican.v1 import common_pb2``; they (and the module names
 passed to the descriptor builder) are rewritten to ``from pelican_client.v1 import common_pb2``
 so the stubs live inside the package instead of claiming a top-level ``pelican`` package.
-The proto file names registered in the descriptor pool stay ``pelican/v1/*.proto``, the names the server's reflection service reports.
+The proto file names registered in the descriptor pool stay ``pelican/v1/*.proto``, the names
+the server's reflection service reports.
 """
 
 from __future__ import annotations
