@@ -8,3 +8,12 @@
 
 #[cfg(feature = "evaluator")]
 pub mod evaluator;
+
+#[cfg(feature = "world-model")]
+pub mod ops;
+#[cfg(feature = "world-model")]
+pub mod tokenizer;
+#[cfg(feature = "world-model")]
+pub mod train;
+#[cfg(feature = "world-model")]
+pub mod world_model;
