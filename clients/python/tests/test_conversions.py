@@ -144,6 +144,8 @@ def test_camera_transform_is_row_major():
     assert not message.registry_name
     back = camera_from_proto(message)
     np.testing.assert_array_equal(back.t_cam, camera().t_cam)
+    assert back == camera(distortion=[0.1, -0.05, 0.001, 0.002, 0.0])
+    assert back != camera()
 
 
 def test_registry_camera_by_name():
@@ -338,6 +340,10 @@ def test_rank_request_from_rates_and_outcomes():
             "estimated must be finite, got nan at index \\[1\\]",
         ),
         (dict(estimated=["a", "b"], reference=[0.1, 0.2]), "estimated must hold real numbers"),
+        (
+            dict(estimated=None, reference=[0.1, 0.2], estimated_outcomes=[[1, 0], [1]]),
+            "estimated_outcomes must be a rectangular array with 2 dimension",
+        ),
         (
             dict(estimated=[0.1, 0.2], reference=[0.1, 0.2], bootstrap=Bootstrap(resamples=-1)),
             "bootstrap.resamples must be a non-negative integer",

@@ -49,7 +49,12 @@ _REAL_KINDS = "iuf"  # signed and unsigned integers, floats; not bool, complex o
 
 def real_array(name: str, values: object, ndim: int) -> np.ndarray:
     """``values`` as a finite float64 array with ``ndim`` dimensions, or ValueError."""
-    array = np.asarray(values) if not isinstance(values, np.ndarray) else values
+    try:
+        array = np.asarray(values) if not isinstance(values, np.ndarray) else values
+    except ValueError:  # ragged nested sequences
+        raise ValueError(
+            f"{name} must be a rectangular array with {ndim} dimension(s); rows differ in length"
+        ) from None
     if array.dtype.kind not in _REAL_KINDS:
         raise ValueError(f"{name} must hold real numbers (int or float), got dtype {array.dtype}")
     if array.ndim != ndim:
@@ -62,7 +67,7 @@ def real_array(name: str, values: object, ndim: int) -> np.ndarray:
     return array
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class Camera:
     """A calibrated pinhole camera (OpenCV convention: x right, y down, z forward).
 
@@ -101,6 +106,23 @@ class Camera:
                 f"got {distortion.size} values"
             )
         object.__setattr__(self, "distortion", tuple(float(v) for v in distortion))
+
+    def __eq__(self, other: object) -> bool:
+        # Field-wise, with the transform compared by value (a generated __eq__ would compare
+        # numpy arrays with `==`, whose truth value is ambiguous).
+        if not isinstance(other, Camera):
+            return NotImplemented
+        return (self.fx, self.fy, self.cx, self.cy, self.width, self.height, self.distortion) == (
+            other.fx,
+            other.fy,
+            other.cx,
+            other.cy,
+            other.width,
+            other.height,
+            other.distortion,
+        ) and np.array_equal(self.t_cam, other.t_cam)
+
+    __hash__ = None  # mutable array inside
 
 
 @dataclass(frozen=True)
