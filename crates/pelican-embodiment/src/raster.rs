@@ -3,28 +3,32 @@
 //! Coverage of a pixel is `clamp(r + 0.5 - d, 0, 1)` where `d` is the distance of the pixel
 //! centre to the primitive and `r` its radius (half the line width): a one-pixel linear ramp at
 //! the edge. Pixel (i, j) has its centre at (i, j), as in OpenCV. Colours are composited
-//! source-over in 8-bit fixed point.
+//! source-over in 8-bit fixed point: p' = p + ((c - p) a) / 256 with a = round(256 coverage).
 //!
-//! Speed (see `benches/render.rs`): only the pixels of each row that the primitive can cover are
-//! visited (row spans whose ends are linear in the row), the per-pixel distance is updated
-//! incrementally and blended without branches, and the canvas remembers which span of each row
-//! was written so that the next frame clears only those pixels instead of the whole image.
-//! (A two-pass vectorized row pipeline was measured slower: spans of 3-5 px lines are too short.)
+//! Speed (see `benches/render.rs`): primitives are scanned along the axis that gives the longest
+//! spans (rows for flat lines and discs, columns for steep lines), each span covers only the
+//! pixels the primitive can reach, the distance is updated incrementally per pixel, and the
+//! canvas remembers which 16x16 tiles were written so that the next frame clears only those
+//! tiles instead of the whole image.
 
 use crate::error::{Result, invalid};
 
 /// An RGB colour.
 pub type Rgb = [u8; 3];
 
-/// An RGB8 frame buffer that tracks the pixels drawn since the last clear.
+/// Tile height for dirty tracking [px]; the tile width is chosen so a tile row fits a u64.
+const TILE_H: usize = 16;
+
+/// An RGB8 frame buffer that tracks the tiles drawn since the last clear.
 #[derive(Debug, Clone)]
 pub struct Canvas {
     width: usize,
     height: usize,
     data: Vec<u8>,
-    /// Per row: half-open x span written since the last clear (start > end when clean).
-    dirty: Vec<(u32, u32)>,
-    dirty_rows: (usize, usize),
+    /// log2 of the tile width (a power of two, so that marking needs no division).
+    tile_shift: u32,
+    /// One bit per tile of each tile row: drawn since the last clear.
+    dirty: Vec<u64>,
 }
 
 impl Canvas {
@@ -41,8 +45,8 @@ impl Canvas {
             width: w,
             height: h,
             data: vec![0; w * h * 3],
-            dirty: vec![(u32::MAX, 0); h],
-            dirty_rows: (usize::MAX, 0),
+            tile_shift: w.div_ceil(64).max(16).next_power_of_two().trailing_zeros(),
+            dirty: vec![0; h.div_ceil(TILE_H)],
         })
     }
 
@@ -67,20 +71,23 @@ impl Canvas {
             .unwrap_or_else(|| image::RgbImage::new(self.width as u32, self.height as u32))
     }
 
-    /// Sets every pixel drawn since the last clear back to black.
+    /// Sets every tile drawn since the last clear back to black.
     pub fn clear(&mut self) {
-        let (lo, hi) = self.dirty_rows;
-        if lo <= hi {
-            for y in lo..=hi {
-                let (x0, x1) = self.dirty[y];
-                if x0 < x1 {
-                    let row = y * self.width * 3;
-                    self.data[row + x0 as usize * 3..row + x1 as usize * 3].fill(0);
+        let row_bytes = self.width * 3;
+        let tile_bytes = (1usize << self.tile_shift) * 3;
+        for ty in 0..self.dirty.len() {
+            let mut mask = std::mem::take(&mut self.dirty[ty]);
+            while mask != 0 {
+                let tx = mask.trailing_zeros() as usize;
+                mask &= mask - 1;
+                let x0 = tx * tile_bytes;
+                let x1 = (x0 + tile_bytes).min(row_bytes);
+                let y1 = ((ty + 1) * TILE_H).min(self.height);
+                for y in ty * TILE_H..y1 {
+                    self.data[y * row_bytes + x0..y * row_bytes + x1].fill(0);
                 }
-                self.dirty[y] = (u32::MAX, 0);
             }
         }
-        self.dirty_rows = (usize::MAX, 0);
     }
 
     /// Replaces the whole canvas with an RGB8 background of the same size (overlay mode).
@@ -98,44 +105,33 @@ impl Canvas {
             ));
         }
         self.data.copy_from_slice(rgb);
-        self.dirty.fill((u32::MAX, 0));
-        self.dirty_rows = (usize::MAX, 0);
+        self.dirty.fill(0);
         Ok(())
     }
 
-    fn mark(&mut self, y: usize, x0: usize, x1: usize) {
-        let span = &mut self.dirty[y];
-        span.0 = span.0.min(x0 as u32);
-        span.1 = span.1.max(x1 as u32);
-        self.dirty_rows.0 = self.dirty_rows.0.min(y);
-        self.dirty_rows.1 = self.dirty_rows.1.max(y);
-    }
-
-    /// Visible row range of a primitive spanning [ymin, ymax] (None when off-screen).
-    fn rows(&self, ymin: f32, ymax: f32) -> Option<(usize, usize)> {
-        span(ymin, ymax, self.height)
-    }
-
-    /// Visible pixel range of a row span [xmin, xmax] (None when empty).
-    fn cols(&self, xmin: f32, xmax: f32) -> Option<(usize, usize)> {
-        span(xmin, xmax, self.width)
-    }
-
-    /// The pixels x0..=x1 of row y, marked as drawn.
+    /// Marks pixels x0..=x1 of row y as drawn.
     #[inline]
-    fn row_pixels(&mut self, y: usize, x0: usize, x1: usize) -> &mut [u8] {
-        self.mark(y, x0, x1 + 1);
-        let row = y * self.width * 3;
-        &mut self.data[row + x0 * 3..row + (x1 + 1) * 3]
+    fn mark_row(&mut self, y: usize, x0: usize, x1: usize) {
+        let (t0, t1) = (x0 >> self.tile_shift, x1 >> self.tile_shift);
+        self.dirty[y / TILE_H] |= (u64::MAX >> (63 - t1)) & (u64::MAX << t0);
+    }
+
+    /// Marks pixels y0..=y1 of column x as drawn.
+    #[inline]
+    fn mark_column(&mut self, x: usize, y0: usize, y1: usize) {
+        let bit = 1u64 << (x >> self.tile_shift);
+        for mask in &mut self.dirty[y0 / TILE_H..=y1 / TILE_H] {
+            *mask |= bit;
+        }
     }
 
     /// An anti-aliased filled disc of `radius` pixels centred at (cx, cy).
-    pub fn disc(&mut self, cx: f32, cy: f32, radius: f32, color: Rgb) {
+    pub fn disc(&mut self, cx: f32, cy: f32, radius: f32, colour: Rgb) {
         let outer = radius + 0.5;
         if !(cx.is_finite() && cy.is_finite() && outer > 0.0) {
             return;
         }
-        let Some((y0, y1)) = self.rows(cy - outer, cy + outer) else {
+        let Some((y0, y1)) = span(cy - outer, cy + outer, self.height) else {
             return;
         };
         // pixels with d <= outer - 1 are fully covered: compare squared distances, no sqrt
@@ -144,25 +140,28 @@ impl Canvas {
         } else {
             -1.0
         };
+        let row_bytes = self.width * 3;
         for y in y0..=y1 {
             let dy = y as f32 - cy;
             let dy2 = dy * dy;
             let half = (outer * outer - dy2).max(0.0).sqrt();
-            let Some((x0, x1)) = self.cols(cx - half, cx + half) else {
+            let Some((x0, x1)) = span(cx - half, cx + half, self.width) else {
                 continue;
             };
+            self.mark_row(y, x0, x1);
             let mut dx = x0 as f32 - cx;
-            for px in self.row_pixels(y, x0, x1).chunks_exact_mut(3) {
+            let start = y * row_bytes + x0 * 3;
+            for px in self.data[start..start + (x1 - x0 + 1) * 3].chunks_exact_mut(3) {
                 let d2 = dx * dx + dy2;
                 let coverage = if d2 <= full2 { 1.0 } else { outer - d2.sqrt() };
-                blend(px, color, coverage);
+                blend(px, colour, coverage);
                 dx += 1.0;
             }
         }
     }
 
     /// An anti-aliased line segment of `width` pixels with round caps from a to b.
-    pub fn line(&mut self, a: [f32; 2], b: [f32; 2], width: f32, color: Rgb) {
+    pub fn line(&mut self, a: [f32; 2], b: [f32; 2], width: f32, colour: Rgb) {
         let radius = 0.5 * width;
         let outer = radius + 0.5;
         let (dx, dy) = (b[0] - a[0], b[1] - a[1]);
@@ -171,55 +170,103 @@ impl Canvas {
             return;
         }
         if len < 1e-3 {
-            self.disc(a[0], a[1], radius, color);
+            self.disc(a[0], a[1], radius, colour);
             return;
         }
-        let (ux, uy) = (dx / len, dy / len);
-        let Some((y0, y1)) = self.rows(a[1].min(b[1]) - outer, a[1].max(b[1]) + outer) else {
+        if dy.abs() <= dx.abs() {
+            self.scan_line(a, b, len, outer, colour, false);
+        } else {
+            // steep: scan columns, spans run down the image
+            self.scan_line([a[1], a[0]], [b[1], b[0]], len, outer, colour, true);
+        }
+    }
+
+    /// Scans a capsule given in (v, u) coordinates: u is the scanned axis (rows, or columns
+    /// when `columns`), v runs along each span. With along = dir_v rv + dir_u ru and
+    /// across = -dir_u rv + dir_v ru (rv, ru relative to a), the capsule lies in the rectangle
+    /// along in [-outer, len + outer], across in [-outer, outer], whose span ends are linear in
+    /// ru; the distance to the segment is |(max(-along, along - len, 0), across)|.
+    fn scan_line(
+        &mut self,
+        a: [f32; 2],
+        b: [f32; 2],
+        len: f32,
+        outer: f32,
+        colour: Rgb,
+        columns: bool,
+    ) {
+        let (su, sv) = if columns {
+            (self.width, self.height)
+        } else {
+            (self.height, self.width)
+        };
+        let Some((u0, u1)) = span(a[1].min(b[1]) - outer, a[1].max(b[1]) + outer, su) else {
             return;
         };
-        // In segment coordinates along = ux rx + uy ry, across = -uy rx + ux ry (rx, ry relative
-        // to a) the capsule lies in the rectangle along in [-outer, len + outer], across in
-        // [-outer, outer]; each row visits only that rectangle's span, whose ends are linear in ry.
-        let along_bounds = RowBounds::new(ux, uy, -outer, len + outer);
-        let across_bounds = RowBounds::new(-uy, ux, -outer, outer);
-        for y in y0..=y1 {
-            let ry = y as f32 - a[1];
-            let (Some((s0, s1)), Some((t0, t1))) = (along_bounds.at(ry), across_bounds.at(ry))
-            else {
+        let (ev, eu) = ((b[0] - a[0]) / len, (b[1] - a[1]) / len);
+        let along = SpanBounds::new(ev, eu, -outer, len + outer);
+        let across = SpanBounds::new(-eu, ev, -outer, outer);
+        let v_max = (sv - 1) as f32;
+        let row_bytes = self.width * 3;
+        let (u_step, v_step) = if columns {
+            (3, row_bytes)
+        } else {
+            (row_bytes, 3)
+        };
+        for u in u0..=u1 {
+            let ru = u as f32 - a[1];
+            let lo = (a[0] + along.lo(ru).max(across.lo(ru))).max(0.0);
+            let hi = (a[0] + along.hi(ru).min(across.hi(ru))).min(v_max);
+            if !(lo <= hi) {
                 continue;
-            };
-            let Some((x0, x1)) = self.cols(a[0] + s0.max(t0), a[0] + s1.min(t1)) else {
+            }
+            let first = lo as usize;
+            let v0 = first + usize::from((first as f32) < lo);
+            let v1 = hi as usize;
+            if v0 > v1 {
                 continue;
-            };
-            let rx = x0 as f32 - a[0];
-            let mut along = ux * rx + uy * ry;
-            let mut across = -uy * rx + ux * ry;
-            for px in self.row_pixels(y, x0, x1).chunks_exact_mut(3) {
-                let d = if along < 0.0 {
-                    (along * along + across * across).sqrt()
-                } else if along > len {
-                    let e = along - len;
-                    (e * e + across * across).sqrt()
+            }
+            if columns {
+                self.mark_column(u, v0, v1);
+            } else {
+                self.mark_row(u, v0, v1);
+            }
+            let rv = v0 as f32 - a[0];
+            let mut t_along = ev * rv + eu * ru;
+            let mut t_across = -eu * rv + ev * ru;
+            let start = u * u_step + v0 * v_step;
+            let end = start + (v1 - v0) * v_step + 3;
+            let mut shade = |px: &mut [u8]| {
+                let beyond = (-t_along).max(t_along - len).max(0.0);
+                let d = if beyond > 0.0 {
+                    (beyond * beyond + t_across * t_across).sqrt()
                 } else {
-                    across.abs()
+                    t_across.abs()
                 };
-                blend(px, color, outer - d);
-                along += ux;
-                across -= uy;
+                blend(px, colour, outer - d);
+                t_along += ev;
+                t_across -= eu;
+            };
+            if columns {
+                self.data[start..end]
+                    .chunks_mut(v_step)
+                    .for_each(|c| shade(&mut c[..3]));
+            } else {
+                self.data[start..end].chunks_exact_mut(3).for_each(shade);
             }
         }
     }
 }
 
-/// Source-over blend of `color` at `coverage` (clamped to [0, 1]) into one RGB8 pixel, in
-/// 8-bit fixed point, without branches (coverage 1 writes `color` exactly, 0 keeps the pixel).
+/// Source-over blend of `colour` at `coverage` (clamped to [0, 1]) into one RGB8 pixel, in
+/// 8-bit fixed point (coverage 1 writes `colour` exactly, 0 keeps the pixel).
 #[inline(always)]
-fn blend(px: &mut [u8], color: Rgb, coverage: f32) {
-    let a = (coverage.clamp(0.0, 1.0) * 256.0) as u32;
-    let keep = 256 - a;
-    for (p, &c) in px.iter_mut().zip(&color) {
-        *p = ((u32::from(*p) * keep + u32::from(c) * a + 128) >> 8) as u8;
+fn blend(px: &mut [u8], colour: Rgb, coverage: f32) {
+    // round(256 * coverage) through the float mantissa: 1.5 * 2^23 + x has x in its low bits
+    let a = ((coverage.clamp(0.0, 1.0) * 256.0 + 12_582_912.0).to_bits() & 0x1ff) as i32;
+    for (p, &c) in px.iter_mut().zip(&colour) {
+        let old = i32::from(*p);
+        *p = (old + (((i32::from(c) - old) * a) >> 8)) as u8;
     }
 }
 
@@ -239,47 +286,39 @@ fn span(lo: f32, hi: f32, n: usize) -> Option<(usize, usize)> {
     (first <= last).then_some((first, last))
 }
 
-/// The rx values with `k * rx + m * ry` in [lo, hi], as a function of ry.
+/// The rv values with `k * rv + m * ru` in [lo, hi] are [lo + slope ru, hi + slope ru].
+/// For k = 0 the scanned range already lies inside the band, so the bounds are infinite.
 #[derive(Debug, Clone, Copy)]
-struct RowBounds {
-    /// rx bounds are (lo_base + slope * ry, hi_base + slope * ry) when k != 0.
-    lo_base: f32,
-    hi_base: f32,
+struct SpanBounds {
+    lo: f32,
+    hi: f32,
     slope: f32,
-    /// For k = 0: (m, lo, hi), bounds on m * ry alone.
-    flat: Option<(f32, f32, f32)>,
 }
 
-impl RowBounds {
+impl SpanBounds {
     fn new(k: f32, m: f32, lo: f32, hi: f32) -> Self {
         if k.abs() < 1e-6 {
             return Self {
-                lo_base: 0.0,
-                hi_base: 0.0,
+                lo: f32::NEG_INFINITY,
+                hi: f32::INFINITY,
                 slope: 0.0,
-                flat: Some((m, lo, hi)),
             };
         }
         let (a, b) = (lo / k, hi / k);
         Self {
-            lo_base: a.min(b),
-            hi_base: a.max(b),
+            lo: a.min(b),
+            hi: a.max(b),
             slope: -m / k,
-            flat: None,
         }
     }
 
     #[inline]
-    fn at(&self, ry: f32) -> Option<(f32, f32)> {
-        match self.flat {
-            Some((m, lo, hi)) => {
-                let v = m * ry;
-                (v >= lo && v <= hi).then_some((f32::NEG_INFINITY, f32::INFINITY))
-            }
-            None => Some((
-                self.lo_base + self.slope * ry,
-                self.hi_base + self.slope * ry,
-            )),
-        }
+    fn lo(&self, ru: f32) -> f32 {
+        self.lo + self.slope * ru
+    }
+
+    #[inline]
+    fn hi(&self, ru: f32) -> f32 {
+        self.hi + self.slope * ru
     }
 }

@@ -29,12 +29,26 @@ fn line_coverage_has_a_one_pixel_ramp() {
         [255; 3],
         "0.75 px from the centre line: covered"
     );
-    // coverage = 1.5 + 0.5 - d in 8-bit fixed point: (255 a + 128) >> 8 with a = coverage * 256
-    assert_eq!(px(&canvas, 30, 9), [191; 3], "d = 1.25 -> coverage 0.75");
-    assert_eq!(px(&canvas, 30, 12), [64; 3], "d = 1.75 -> coverage 0.25");
+    // coverage = 1.5 + 0.5 - d; on black p' = (255 a) >> 8 with a = round(256 coverage)
+    assert_eq!(
+        px(&canvas, 30, 9),
+        [191; 3],
+        "d = 1.25 -> coverage 0.75, a = 192"
+    );
+    assert_eq!(
+        px(&canvas, 30, 12),
+        [63; 3],
+        "d = 1.75 -> coverage 0.25, a = 64"
+    );
     assert_eq!(px(&canvas, 30, 13), [0; 3], "beyond the ramp");
     // round cap: d = |(1, -0.25)| = 1.0308 -> coverage 0.969 -> a = 248 -> 247
     assert_eq!(px(&canvas, 51, 10), [247; 3]);
+    // a steep line is scanned by columns and must give the transposed coverage
+    let mut steep = Canvas::new(32, 64).expect("canvas");
+    steep.line([10.25, 10.0], [10.25, 50.0], 3.0, [255, 255, 255]);
+    for (x, v) in [(10, 255), (11, 255), (9, 191), (12, 63), (13, 0)] {
+        assert_eq!(px(&steep, x, 30), [v; 3], "column {x}");
+    }
     assert_eq!(px(&canvas, 52, 10), [0; 3]);
 }
 
@@ -43,7 +57,11 @@ fn disc_is_symmetric_and_antialiased() {
     let mut canvas = Canvas::new(32, 32).expect("canvas");
     canvas.disc(16.0, 16.0, 4.0, [200, 100, 50]);
     assert_eq!(px(&canvas, 16, 16), [200, 100, 50]);
-    assert_eq!(px(&canvas, 20, 16), [100, 50, 25], "d = 4 -> coverage 0.5");
+    assert_eq!(
+        px(&canvas, 20, 16),
+        [100, 50, 25],
+        "d = 4 -> coverage 0.5, a = 128"
+    );
     for (dx, dy) in [(3, 2), (2, 3)] {
         assert_eq!(px(&canvas, 16 + dx, 16 + dy), px(&canvas, 16 - dx, 16 - dy));
     }
@@ -280,4 +298,46 @@ fn render_to_dir_writes_png_frames_and_a_gif() {
     )
     .unwrap_err();
     assert!(err.to_string().contains("fps"), "{err}");
+}
+
+/// Brute-force coverage of every pixel: clamp(r + 0.5 - distance to the segment, 0, 1).
+fn reference_coverage(x: f64, y: f64, a: [f64; 2], b: [f64; 2], radius: f64) -> f64 {
+    let (dx, dy) = (b[0] - a[0], b[1] - a[1]);
+    let t = (((x - a[0]) * dx + (y - a[1]) * dy) / (dx * dx + dy * dy)).clamp(0.0, 1.0);
+    let (px, py) = (a[0] + t * dx - x, a[1] + t * dy - y);
+    (radius + 0.5 - (px * px + py * py).sqrt()).clamp(0.0, 1.0)
+}
+
+#[test]
+fn lines_match_brute_force_coverage_in_every_direction() {
+    let mut state = 99u64;
+    let mut next = move || {
+        state = state
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
+        (state >> 33) as f64 / (1u64 << 31) as f64
+    };
+    for case in 0..60 {
+        let a = [next() * 90.0 - 5.0, next() * 70.0 - 5.0];
+        let b = [next() * 90.0 - 5.0, next() * 70.0 - 5.0];
+        let width = 1.0 + (case % 5) as f64;
+        let mut canvas = Canvas::new(80, 60).expect("canvas");
+        canvas.line(
+            [a[0] as f32, a[1] as f32],
+            [b[0] as f32, b[1] as f32],
+            width as f32,
+            [255, 255, 255],
+        );
+        for y in 0..60 {
+            for x in 0..80 {
+                let expected =
+                    (255.0 * reference_coverage(x as f64, y as f64, a, b, width / 2.0)).floor();
+                let got = f64::from(px(&canvas, x, y)[0]);
+                assert!(
+                    (got - expected).abs() <= 2.0,
+                    "case {case} ({a:?} -> {b:?}, width {width}) pixel ({x}, {y}): {got} vs {expected}"
+                );
+            }
+        }
+    }
 }
