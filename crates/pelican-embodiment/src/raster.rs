@@ -217,7 +217,7 @@ impl Canvas {
             let ru = u as f32 - a[1];
             let lo = (a[0] + along.lo(ru).max(across.lo(ru))).max(0.0);
             let hi = (a[0] + along.hi(ru).min(across.hi(ru))).min(v_max);
-            if !(lo <= hi) {
+            if lo > hi {
                 continue;
             }
             let first = lo as usize;
