@@ -1,36 +1,41 @@
 //! Renders example action videos into `crates/pelican-embodiment/examples_out/` (or the folder
 //! given as the first argument): a Panda pick motion planned with IK, the same motion
 //! retargeted to UR5e, iiwa14 and Sawyer (report Sec. 4.9), and a bimanual Piper motion.
+//! Each video is written as `<name>.gif` plus its middle frame as `<name>_middle.png`.
 //!
 //! `cargo run --release -p pelican-embodiment --example action_videos [OUT_DIR]`
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 use pelican_embodiment::ik::{IkOptions, RetargetSpec, retarget};
 use pelican_embodiment::motions::{bimanual_wave, panda_pick};
 use pelican_embodiment::registry::bundled_robots_dir;
-use pelican_embodiment::{ActionRows, Clamp, Registry, Result, Side, render_to_dir};
+use pelican_embodiment::{
+    ActionRows, Camera, Clamp, EmbodimentError, Registry, Result, Robot, Side, render_action_video,
+    write_gif, write_png,
+};
 
 fn main() -> Result<()> {
     let out = std::env::args()
         .nth(1)
         .map(PathBuf::from)
         .unwrap_or_else(|| PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/examples_out")));
+    std::fs::create_dir_all(&out).map_err(|source| EmbodimentError::Io {
+        path: out.clone(),
+        source,
+    })?;
     let registry = Registry::load(&bundled_robots_dir())?;
     let panda = registry.get("franka_panda")?;
     let pick = panda_pick(panda)?;
-    let camera = panda.camera("front")?;
-    let written = render_to_dir(
+    let n = write_video(
         panda,
-        camera,
+        panda.camera("front")?,
         ActionRows::Native(&pick.rows),
-        Clamp::Reject,
-        &out.join("franka_panda_pick"),
-        10.0,
+        &out,
+        "franka_panda_pick",
     )?;
     println!(
-        "franka_panda pick: {} frames, worst IK error {:.2e} m",
-        written.frames.len(),
+        "franka_panda pick: {n} frames, worst IK error {:.2e} m",
         pick.worst_position_error
     );
 
@@ -58,14 +63,13 @@ fn main() -> Result<()> {
             .map(|f| f.position_error)
             .fold(0.0, f64::max);
         let converged = result.frames.iter().filter(|f| f.converged).count();
-        let camera = robot.camera("front")?;
-        render_to_dir(
+        let video = format!("{name}_retargeted_pick");
+        write_video(
             robot,
-            camera,
+            robot.camera("front")?,
             ActionRows::Native(&result.rows),
-            Clamp::Reject,
-            &out.join(format!("{name}_retargeted_pick")),
-            10.0,
+            &out,
+            &video,
         )?;
         println!(
             "{name}: retargeted {converged}/{} frames converged, worst position error {worst:.2e} m",
@@ -75,17 +79,32 @@ fn main() -> Result<()> {
 
     let piper = registry.get("piper_bimanual")?;
     let rows = bimanual_wave(piper, 30)?;
-    let camera = piper.camera("front")?;
-    let written = render_to_dir(
+    let n = write_video(
         piper,
-        camera,
+        piper.camera("front")?,
         ActionRows::Unified(&rows),
-        Clamp::Reject,
-        &out.join("piper_bimanual"),
-        10.0,
+        &out,
+        "piper_bimanual_wave",
     )?;
-    println!("piper_bimanual: {} frames", written.frames.len());
+    println!("piper_bimanual: {n} frames");
     Ok(())
+}
+
+/// Renders `rows`, writes `<name>.gif` (10 fps) and `<name>_middle.png`; returns the frame count.
+fn write_video(
+    robot: &Robot,
+    camera: &Camera,
+    rows: ActionRows<'_>,
+    out: &Path,
+    name: &str,
+) -> Result<usize> {
+    let frames = render_action_video(robot, camera, rows, Clamp::Reject)?;
+    write_gif(&out.join(format!("{name}.gif")), &frames, 10.0)?;
+    write_png(
+        &out.join(format!("{name}_middle.png")),
+        &frames[frames.len() / 2],
+    )?;
+    Ok(frames.len())
 }
 
 /// A comfortable starting configuration (unified row) for each retargeting target.
