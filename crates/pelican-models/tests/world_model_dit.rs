@@ -387,3 +387,46 @@ fn parameter_counts_match_allocation_and_presets() {
     println!("cpu_small: {cpu:?}\nreport: {big:?}");
     let _ = Params::counting();
 }
+
+#[test]
+fn bad_inputs_name_the_field_and_the_limit() {
+    let model = tiny_model(21);
+    let clip = random_clip(1, 3, 4, 4, 22);
+    let sigma = per_frame_sigma(1, 3, 5);
+    let cm = cond_mask(1, 3, 1);
+    let run = |latents: &Tensor,
+               sigma: &Tensor,
+               positions: &[usize],
+               text: &pelican_models::world_model::TextInput| {
+        let inp = DitInput {
+            latents,
+            cond_mask: &cm,
+            sigma,
+            positions,
+            text,
+            actions: Some(&clip.actions),
+            routed_scale: 1.0,
+        };
+        model
+            .forward(&inp, ModelAttention::Full(None))
+            .unwrap_err()
+            .to_string()
+    };
+    let wrong_c = randn(&mut rng(1), &[1, 3, 3, 4, 4], &Device::Cpu).unwrap();
+    assert!(
+        run(&wrong_c, &sigma, &[0, 1, 2], &clip.text)
+            .contains("`latents`: 3 channels, model expects 4")
+    );
+    assert!(run(&clip.latents, &sigma, &[0, 1], &clip.text).contains("`positions`"));
+    let bad_sigma = per_frame_sigma(1, 2, 5);
+    assert!(run(&clip.latents, &bad_sigma, &[0, 1, 2], &clip.text).contains("`sigma`"));
+    let bad_task = pelican_models::world_model::TextInput::Tasks(vec![7]);
+    assert!(run(&clip.latents, &sigma, &[0, 1, 2], &bad_task).contains("task id 7 >= num_tasks 3"));
+    assert!(run(&clip.latents, &sigma, &[0, 1, 5], &clip.text).contains("actions"));
+    let mut cfg = DitConfig::tiny();
+    cfg.moe.as_mut().unwrap().top_k = 9;
+    let err = WorldModel::new(&cfg, &Params::new(0, &Device::Cpu))
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("moe.top_k") && err.contains("1..=8"), "{err}");
+}

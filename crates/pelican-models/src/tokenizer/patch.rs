@@ -107,7 +107,7 @@ impl PatchTokenizer {
             .affine(1.0 / (n.max(2) - 1) as f64, 0.0)?;
         let cov_v = cov.flatten_all()?.to_vec1::<f64>()?;
         let cov = nalgebra::DMatrix::from_row_slice(dim, dim, &cov_v);
-        let vectors = top_eigenvectors(&cov, cfg.latent_channels);
+        let vectors = top_eigenvectors(&cov, cfg.latent_channels)?;
         let mut comps = Vec::with_capacity(cfg.latent_channels * dim);
         for col in vectors.column_iter() {
             // Deterministic sign: the largest-magnitude entry is positive.
@@ -211,7 +211,7 @@ impl PatchTokenizer {
 /// Small matrices use a full decomposition; large ones (the 768-dim default) block subspace
 /// iteration with oversampling followed by Rayleigh-Ritz, which costs a few GEMMs instead of a
 /// dense 768 x 768 eigensolve.
-fn top_eigenvectors(cov: &nalgebra::DMatrix<f64>, k: usize) -> nalgebra::DMatrix<f64> {
+fn top_eigenvectors(cov: &nalgebra::DMatrix<f64>, k: usize) -> Result<nalgebra::DMatrix<f64>> {
     let dim = cov.nrows();
     let ritz = |q: &nalgebra::DMatrix<f64>| {
         let small = q.transpose() * cov * q;
@@ -227,17 +227,25 @@ fn top_eigenvectors(cov: &nalgebra::DMatrix<f64>, k: usize) -> nalgebra::DMatrix
         q * picked
     };
     if dim <= 256 {
-        return ritz(&nalgebra::DMatrix::identity(dim, dim));
+        return Ok(ritz(&nalgebra::DMatrix::identity(dim, dim)));
     }
     let width = (k + 16).min(dim);
     let mut rng = ChaCha8Rng::seed_from_u64(0x5eed);
     let mut q = nalgebra::DMatrix::from_fn(dim, width, |_, _| normal(&mut rng))
         .qr()
         .q();
-    for _ in 0..150 {
-        q = (cov * &q).qr().q();
+    // The large product runs in candle's GEMM (nalgebra's generic code is compiled at this
+    // crate's opt-level); only the thin QR runs in nalgebra. nalgebra is column-major, so the
+    // column-major buffer of `cov` is `cov^T = cov` row-major and that of `q` is `q^T`.
+    let cov_t = Tensor::from_vec(cov.as_slice().to_vec(), (dim, dim), &Device::Cpu)?;
+    for _ in 0..40 {
+        let qt = Tensor::from_vec(q.as_slice().to_vec(), (width, dim), &Device::Cpu)?;
+        let z = qt.matmul(&cov_t)?.flatten_all()?.to_vec1::<f64>()?;
+        q = nalgebra::DMatrix::from_column_slice(dim, width, &z)
+            .qr()
+            .q();
     }
-    ritz(&q)
+    Ok(ritz(&q))
 }
 
 impl VideoTokenizer for PatchTokenizer {

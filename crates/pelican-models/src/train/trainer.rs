@@ -28,7 +28,9 @@ use crate::world_model::causal::{
 use crate::world_model::error::{Result, WorldModelError, config_err, input_err};
 use crate::world_model::flow::{flow_batch, flow_loss, randn, sample_training_sigma};
 use crate::world_model::moe::routed_ramp;
-use crate::world_model::{DitConfig, DitInput, KvCache, ModelAttention, Params, WorldModel};
+use crate::world_model::{
+    ActionConditions, DitConfig, DitInput, KvCache, ModelAttention, Params, TextInput, WorldModel,
+};
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(tag = "kind", rename_all = "snake_case")]
@@ -202,10 +204,10 @@ impl Trainer {
             m.init_context_from_main()?;
             (m, None)
         };
-        if !resume && init.is_some() && model.config() != model_cfg {
+        if model.config() != model_cfg {
             return Err(config_err(
                 "model",
-                "init checkpoint's config differs from the requested model",
+                "the checkpoint's config differs from the requested model",
             ));
         }
         let vars = named_vars(model.params());
@@ -318,6 +320,35 @@ impl Trainer {
         mask: Option<&Tensor>,
     ) -> Result<crate::world_model::DitOutput> {
         self.model.forward(inp, ModelAttention::Full(mask))
+    }
+
+    /// Teacher-forced pass over `[clean; noisy]` slots; returns the velocity at the noisy
+    /// slots `[B, C, T - n_cond, H, W]` and the routing statistics.
+    fn teacher_forced(
+        &self,
+        clean: &Tensor,
+        noisy: &Tensor,
+        sigmas: &Tensor,
+        text: &TextInput,
+        actions: &ActionConditions,
+        routed_scale: f64,
+    ) -> Result<(Tensor, Vec<crate::world_model::moe::LayerRoutingStats>)> {
+        let n_cond = self.cfg.n_cond;
+        let tf = teacher_forcing_batch(clean, noisy, sigmas, n_cond)?;
+        let (_, _, t, h, w) = clean.dims5()?;
+        let p = self.model.config().patch_spatial;
+        let mask = tf.layout.mask((h / p) * (w / p), None, clean.device())?;
+        let inp = DitInput {
+            latents: &tf.latents,
+            cond_mask: &tf.cond_mask,
+            sigma: &tf.sigma,
+            positions: &tf.layout.positions,
+            text,
+            actions: Some(actions),
+            routed_scale,
+        };
+        let out = self.forward(&inp, Some(&mask))?;
+        Ok((out.velocity.narrow(2, t, t - n_cond)?, out.routing))
     }
 
     /// Per-chunk sigmas `[B, T - n_cond]` and the noisy target frames.
@@ -498,24 +529,9 @@ impl Trainer {
                 let idx: Vec<usize> = (0..bs).map(|_| rng.random_range(0..data.len())).collect();
                 let (clean, actions, text) = data.batch(&idx)?;
                 let (sigmas, noisy, target) = self.noisy_targets(rng, &clean)?;
-                let tf = teacher_forcing_batch(&clean, &noisy, &sigmas, n_cond)?;
-                let (_, _, t, h, w) = clean.dims5()?;
-                let p = self.model.config().patch_spatial;
-                let mask = tf.layout.mask((h / p) * (w / p), None, clean.device())?;
-                let out = self.forward(
-                    &DitInput {
-                        latents: &tf.latents,
-                        cond_mask: &tf.cond_mask,
-                        sigma: &tf.sigma,
-                        positions: &tf.layout.positions,
-                        text: &text,
-                        actions: Some(&actions),
-                        routed_scale,
-                    },
-                    Some(&mask),
-                )?;
-                let pred = out.velocity.narrow(2, t, t - n_cond)?;
-                (pred.sub(&target)?.sqr()?.mean_all()?, out.routing)
+                let (pred, routing) =
+                    self.teacher_forced(&clean, &noisy, &sigmas, &text, &actions, routed_scale)?;
+                (pred.sub(&target)?.sqr()?.mean_all()?, routing)
             }
             Stage::OdeDistillation { .. } => {
                 let pairs = self
@@ -537,7 +553,7 @@ impl Trainer {
                 )?;
                 let clean = pairs.endpoints.index_select(&ids, 0)?;
                 let states = pairs.states.index_select(&ids, 0)?; // [B, S, C, nt, H, W]
-                let (b, _, t, h, w) = clean.dims5()?;
+                let (b, _, t, _, _) = clean.dims5()?;
                 let nt = t - n_cond;
                 let mut noisy_frames = Vec::with_capacity(nt);
                 let mut sig = vec![0f32; b * nt];
@@ -558,22 +574,8 @@ impl Trainer {
                 }
                 let noisy = Tensor::cat(&noisy_frames, 2)?;
                 let sigmas = Tensor::from_vec(sig, (b, nt), &dev)?;
-                let tf = teacher_forcing_batch(&clean, &noisy, &sigmas, n_cond)?;
-                let p = self.model.config().patch_spatial;
-                let mask = tf.layout.mask((h / p) * (w / p), None, &dev)?;
-                let out = self.forward(
-                    &DitInput {
-                        latents: &tf.latents,
-                        cond_mask: &tf.cond_mask,
-                        sigma: &tf.sigma,
-                        positions: &tf.layout.positions,
-                        text: &text,
-                        actions: Some(&actions),
-                        routed_scale,
-                    },
-                    Some(&mask),
-                )?;
-                let v = out.velocity.narrow(2, t, nt)?;
+                let (v, routing) =
+                    self.teacher_forced(&clean, &noisy, &sigmas, &text, &actions, routed_scale)?;
                 let s5 = sigmas.reshape((b, 1, nt, 1, 1))?;
                 let x0_hat = (&noisy - v.broadcast_mul(&s5)?)?;
                 (
@@ -581,7 +583,7 @@ impl Trainer {
                         .sub(&clean.narrow(2, n_cond, nt)?)?
                         .sqr()?
                         .mean_all()?,
-                    out.routing,
+                    routing,
                 )
             }
         })

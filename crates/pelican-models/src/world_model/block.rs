@@ -104,8 +104,10 @@ fn merge_heads(x: &Tensor) -> Result<Tensor> {
     Ok(x.transpose(1, 2)?.reshape((b, l, h * hd))?)
 }
 
+/// q/k/v/output projections with per-head RMSNorm on q and k (Cosmos `Attention`); keys and
+/// values read `kv_dim`-wide inputs (the hidden state, or the text context).
 #[derive(Clone, Debug)]
-pub struct SelfAttention {
+struct Projections {
     q: Linear,
     k: Linear,
     v: Linear,
@@ -115,17 +117,51 @@ pub struct SelfAttention {
     heads: usize,
 }
 
-impl SelfAttention {
-    pub fn new(p: &Params, d: usize, heads: usize) -> Result<Self> {
+impl Projections {
+    fn new(p: &Params, d: usize, kv_dim: usize, heads: usize) -> Result<Self> {
         let hd = d / heads;
         Ok(Self {
             q: p.linear("q_proj", d, d, false, Init::TruncNormalFanIn)?,
-            k: p.linear("k_proj", d, d, false, Init::TruncNormalFanIn)?,
-            v: p.linear("v_proj", d, d, false, Init::TruncNormalFanIn)?,
+            k: p.linear("k_proj", kv_dim, d, false, Init::TruncNormalFanIn)?,
+            v: p.linear("v_proj", kv_dim, d, false, Init::TruncNormalFanIn)?,
             o: p.linear("output_proj", d, d, false, Init::TruncNormalFanIn)?,
             q_norm: p.get("q_norm.weight", &[hd], Init::Ones)?,
             k_norm: p.get("k_norm.weight", &[hd], Init::Ones)?,
             heads,
+        })
+    }
+
+    /// `(q, k, v)`, each `[B, H, L, hd]`, q and k normalised.
+    fn qkv(&self, x: &Tensor, kv: &Tensor) -> Result<(Tensor, Tensor, Tensor)> {
+        let q = rms_norm(
+            &split_heads(&self.q.forward(x)?, self.heads)?,
+            &self.q_norm,
+            1e-6,
+        )?;
+        let k = rms_norm(
+            &split_heads(&self.k.forward(kv)?, self.heads)?,
+            &self.k_norm,
+            1e-6,
+        )?;
+        let v = split_heads(&self.v.forward(kv)?, self.heads)?.contiguous()?;
+        Ok((q, k, v))
+    }
+
+    fn out(&self, attn: &Tensor) -> Result<Tensor> {
+        Ok(self.o.forward(&merge_heads(attn)?)?)
+    }
+}
+
+/// Self-attention with 3-D RoPE, over this pass's slots or the KV cache plus this pass.
+#[derive(Clone, Debug)]
+pub struct SelfAttention {
+    proj: Projections,
+}
+
+impl SelfAttention {
+    pub fn new(p: &Params, d: usize, heads: usize) -> Result<Self> {
+        Ok(Self {
+            proj: Projections::new(p, d, d, heads)?,
         })
     }
 
@@ -137,17 +173,7 @@ impl SelfAttention {
         frames: usize,
         mode: AttnMode<'_>,
     ) -> Result<Tensor> {
-        let q = rms_norm(
-            &split_heads(&self.q.forward(x)?, self.heads)?,
-            &self.q_norm,
-            1e-6,
-        )?;
-        let k = rms_norm(
-            &split_heads(&self.k.forward(x)?, self.heads)?,
-            &self.k_norm,
-            1e-6,
-        )?;
-        let v = split_heads(&self.v.forward(x)?, self.heads)?.contiguous()?;
+        let (q, k, v) = self.proj.qkv(x, x)?;
         let q = apply_rope(&q, cos, sin)?;
         let k = apply_rope(&k, cos, sin)?;
         let out = match mode {
@@ -171,49 +197,26 @@ impl SelfAttention {
                 out
             }
         };
-        Ok(self.o.forward(&merge_heads(&out)?)?)
+        self.proj.out(&out)
     }
 }
 
+/// Text cross-attention (no RoPE).
 #[derive(Clone, Debug)]
 pub struct CrossAttention {
-    q: Linear,
-    k: Linear,
-    v: Linear,
-    o: Linear,
-    q_norm: Tensor,
-    k_norm: Tensor,
-    heads: usize,
+    proj: Projections,
 }
 
 impl CrossAttention {
     pub fn new(p: &Params, d: usize, ctx_dim: usize, heads: usize) -> Result<Self> {
-        let hd = d / heads;
         Ok(Self {
-            q: p.linear("q_proj", d, d, false, Init::TruncNormalFanIn)?,
-            k: p.linear("k_proj", ctx_dim, d, false, Init::TruncNormalFanIn)?,
-            v: p.linear("v_proj", ctx_dim, d, false, Init::TruncNormalFanIn)?,
-            o: p.linear("output_proj", d, d, false, Init::TruncNormalFanIn)?,
-            q_norm: p.get("q_norm.weight", &[hd], Init::Ones)?,
-            k_norm: p.get("k_norm.weight", &[hd], Init::Ones)?,
-            heads,
+            proj: Projections::new(p, d, ctx_dim, heads)?,
         })
     }
 
     pub fn forward(&self, x: &Tensor, ctx: &Tensor) -> Result<Tensor> {
-        let q = rms_norm(
-            &split_heads(&self.q.forward(x)?, self.heads)?,
-            &self.q_norm,
-            1e-6,
-        )?;
-        let k = rms_norm(
-            &split_heads(&self.k.forward(ctx)?, self.heads)?,
-            &self.k_norm,
-            1e-6,
-        )?;
-        let v = split_heads(&self.v.forward(ctx)?, self.heads)?;
-        let out = attention(&q, &k, &v, None)?;
-        Ok(self.o.forward(&merge_heads(&out)?)?)
+        let (q, k, v) = self.proj.qkv(x, ctx)?;
+        self.proj.out(&attention(&q, &k, &v, None)?)
     }
 }
 

@@ -178,48 +178,35 @@ impl DitConfig {
         }
     }
 
-    /// A very small configuration for unit tests (fast on one core).
+    /// A very small configuration for unit tests (fast on one core): the CPU preset shrunk to
+    /// D = 32, 4 blocks, 4 latent channels and 6-dim actions.
     pub fn tiny() -> Self {
-        let d = 32;
-        Self {
-            latent_channels: 4,
-            concat_padding_mask: true,
-            patch_spatial: 1,
-            model_channels: d,
-            num_blocks: 4,
-            num_heads: 2,
-            adaln_lora_dim: 8,
-            mlp_hidden: 2 * d,
-            crossattn_dim: 16,
-            text: TextSource::TaskTable {
-                num_tasks: 3,
-                tokens_per_task: 2,
-            },
-            action: Some(ActionConfig {
-                action_dim: 6,
-                temporal_factor: 4,
-                mlp_hidden: 16,
-                residual_layers: 1,
-                adapter_hidden: 8,
-                delta_scale: vec![1.0; 6],
-            }),
-            context: Some(ContextConfig {
-                num_blocks: 2,
-                ffn_hidden: 16,
-            }),
-            moe: Some(MoeConfig {
-                num_shared: 1,
-                num_routed: 8,
-                top_k: 2,
-                expert_hidden: 16,
-                route_scale: 2.5,
-                bias_update_rate: 1e-3,
-                aux_loss_weight: 1e-3,
-                routed_ramp_steps: 10,
-            }),
-            rope_extrapolation: [1.0, 3.0, 3.0],
-            timestep_scale: 1000.0,
+        let mut c = Self::cpu_small();
+        c.latent_channels = 4;
+        c.model_channels = 32;
+        c.num_blocks = 4;
+        c.adaln_lora_dim = 8;
+        c.mlp_hidden = 64;
+        c.crossattn_dim = 16;
+        c.text = TextSource::TaskTable {
+            num_tasks: 3,
+            tokens_per_task: 2,
+        };
+        if let Some(a) = c.action.as_mut() {
+            a.action_dim = 6;
+            a.mlp_hidden = 16;
+            a.adapter_hidden = 8;
+            a.delta_scale = vec![1.0; 6];
         }
+        c.context = Some(ContextConfig {
+            num_blocks: 2,
+            ffn_hidden: 16,
+        });
+        if let Some(m) = c.moe.as_mut() {
+            m.expert_hidden = 16;
+            m.routed_ramp_steps = 10;
+        }
+        c
     }
 
     pub fn head_dim(&self) -> usize {
