@@ -16,17 +16,17 @@ pub const MIN_DEPTH: f64 = 1e-9;
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct CameraSpec {
-    /// Focal length in x [px].
+    /// Focal length in x (px).
     pub fx: f64,
-    /// Focal length in y [px].
+    /// Focal length in y (px).
     pub fy: f64,
-    /// Principal point x [px].
+    /// Principal point x (px).
     pub cx: f64,
-    /// Principal point y [px].
+    /// Principal point y (px).
     pub cy: f64,
-    /// Image width [px].
+    /// Image width (px).
     pub width: u32,
-    /// Image height [px].
+    /// Image height (px).
     pub height: u32,
     /// Reference-to-camera 4x4 transform, row-major.
     #[serde(rename = "T_cam")]
@@ -148,12 +148,12 @@ impl Camera {
         &self.spec
     }
 
-    /// Image width [px].
+    /// Image width (px).
     pub fn width(&self) -> u32 {
         self.spec.width
     }
 
-    /// Image height [px].
+    /// Image height (px).
     pub fn height(&self) -> u32 {
         self.spec.height
     }

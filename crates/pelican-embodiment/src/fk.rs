@@ -75,7 +75,7 @@ pub(crate) fn joint_motion(joint: &ModelJoint, value: f64) -> Isometry3<f64> {
 /// One link pose as the CLI prints it: position [x, y, z] and row-major rotation r00..r22.
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct LinkPoseReport {
-    /// Position of the link origin in the root frame [m].
+    /// Position of the link origin in the root frame (m).
     pub position: [f64; 3],
     /// Row-major 3x3 rotation of the link frame in the root frame.
     pub rotation: [f64; 9],

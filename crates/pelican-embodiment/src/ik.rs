@@ -22,13 +22,13 @@ pub struct IkOptions {
     pub max_iterations: usize,
     /// Damping lambda of the least-squares step.
     pub damping: f64,
-    /// Converged when the position error is below this [m] ...
+    /// Converged when the position error is below this (m) ...
     pub position_tolerance: f64,
-    /// ... and the rotation error below this [rad].
+    /// ... and the rotation error below this (rad).
     pub rotation_tolerance: f64,
     /// Metres per radian in the error vector (weight of orientation against position).
     pub rotation_weight: f64,
-    /// Largest change of any joint in one iteration [rad or m].
+    /// Largest change of any joint in one iteration (rad or m).
     pub max_step: f64,
 }
 
@@ -50,9 +50,9 @@ impl Default for IkOptions {
 pub struct IkSolution {
     /// Joint values in URDF joint order.
     pub joints: Vec<f64>,
-    /// Remaining position error [m].
+    /// Remaining position error (m).
     pub position_error: f64,
-    /// Remaining rotation error [rad].
+    /// Remaining rotation error (rad).
     pub rotation_error: f64,
     /// Iterations used.
     pub iterations: usize,
@@ -167,9 +167,9 @@ pub fn solve_ik(
 /// Per-frame convergence report of a retargeting.
 #[derive(Debug, Clone, PartialEq, serde::Serialize)]
 pub struct RetargetFrame {
-    /// Remaining position error [m].
+    /// Remaining position error (m).
     pub position_error: f64,
-    /// Remaining rotation error [rad].
+    /// Remaining rotation error (rad).
     pub rotation_error: f64,
     /// Iterations used.
     pub iterations: usize,

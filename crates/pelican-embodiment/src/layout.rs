@@ -55,7 +55,7 @@ impl Side {
     }
 }
 
-/// Human-readable name of unified slot `i` ("left.arm[0]", "right.gripper", "left.hand[5]").
+/// Human-readable name of unified slot `i` (`left.arm[0]`, `right.gripper`, `left.hand[5]`).
 pub fn slot_name(i: usize) -> String {
     let side = if i < SIDE_DIM { "left" } else { "right" };
     let k = i % SIDE_DIM;
@@ -366,4 +366,30 @@ impl UnifiedMapping {
             Some(SlotTarget::Joint { .. }) | None => None,
         }
     }
+}
+
+/// Converts rows of any width (e.g. parsed JSON) into unified rows, rejecting rows that are not
+/// 28 wide (with the row index) and non-finite values (with row and slot).
+pub fn unified_rows(rows: &[impl AsRef<[f64]>]) -> Result<Vec<UnifiedRow>> {
+    rows.iter()
+        .enumerate()
+        .map(|(row, r)| {
+            let r = r.as_ref();
+            let out: UnifiedRow = r.try_into().map_err(|_| EmbodimentError::RowWidth {
+                row,
+                expected: UNIFIED_DIM,
+                got: r.len(),
+                layout: "unified 28-d layout",
+            })?;
+            if let Some(column) = out.iter().position(|v| !v.is_finite()) {
+                return Err(EmbodimentError::NonFinite {
+                    row,
+                    column,
+                    what: slot_name(column),
+                    value: out[column],
+                });
+            }
+            Ok(out)
+        })
+        .collect()
 }

@@ -17,6 +17,23 @@
 //! - [`chunk`]: chunk interpolation and action-value encoder inputs.
 //! - [`ik`]: damped-least-squares IK and Cartesian retargeting between robots.
 //! - [`motions`]: scripted example motions (Panda pick via IK, bimanual wave).
+//!
+//! Entry points for the service and the CLI (each command is one call):
+//! - `pelican fk`: [`fk_report_from_urdf`]`(urdf, &joints, Clamp::Reject)` -> [`FkReport`],
+//!   serialised as `{"links":{"<link>":{"position":[x,y,z],"rotation":[r00..r22]}}}`.
+//! - `pelican project`: `serde_json::from_value::<`[`Camera`]`>(..)?` then
+//!   [`Camera::project`]`(&points)` -> `Vec<Option<[f64; 2]>>` (None behind the camera).
+//! - `pelican render`: [`Registry::load`] -> [`Registry::get`] -> [`Robot::camera`] ->
+//!   [`render_to_dir`]`(robot, camera, ActionRows::Unified(..) | ActionRows::Native(..),
+//!   clamp, dir, fps)` writes `frame_0000.png..` and `action_video.gif`;
+//!   [`render_action_video`] / [`render_overlay`] return frames in memory. Plain rows become
+//!   unified rows with [`layout::unified_rows`].
+//! - Registry queries: [`Registry::names`], [`Robot::describe`] -> [`RobotDescription`]
+//!   (joint names, limits, unified slots, slot mask, sides, cameras).
+//! - Engine: [`UnifiedMapping::pack`] / [`UnifiedMapping::unpack`] (Psi^-1 / Psi),
+//!   [`chunk::interpolate_chunk`], [`chunk::action_value_inputs`], [`ik::retarget`].
+//!
+//! The bundled registry lives in `robots/` ([`registry::bundled_robots_dir`]).
 
 pub mod camera;
 pub mod chunk;

@@ -15,7 +15,7 @@ use crate::urdf_model::Clamp;
 pub struct PlannedMotion {
     /// Rows in URDF joint order.
     pub rows: Vec<Vec<f64>>,
-    /// Worst IK position error over the frames [m].
+    /// Worst IK position error over the frames (m).
     pub worst_position_error: f64,
 }
 

@@ -16,7 +16,7 @@ use crate::error::{Result, invalid};
 /// An RGB colour.
 pub type Rgb = [u8; 3];
 
-/// Tile height for dirty tracking [px]; the tile width is chosen so a tile row fits a u64.
+/// Tile height for dirty tracking (px); the tile width is chosen so a tile row fits a u64.
 const TILE_H: usize = 16;
 
 /// An RGB8 frame buffer that tracks the tiles drawn since the last clear.

@@ -50,9 +50,9 @@ impl GripperState {
 /// Colours and sizes of the skeleton.
 #[derive(Debug, Clone, PartialEq)]
 pub struct RenderStyle {
-    /// Line width of kinematic edges [px].
+    /// Line width of kinematic edges (px).
     pub line_width: f32,
-    /// Radius of joint discs [px].
+    /// Radius of joint discs (px).
     pub disc_radius: f32,
     /// Base links and edges.
     pub base: Rgb,

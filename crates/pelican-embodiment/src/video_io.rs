@@ -68,9 +68,9 @@ pub struct RenderOutput {
     pub frames: Vec<PathBuf>,
     /// The animated GIF (`action_video.gif`).
     pub gif: PathBuf,
-    /// Frame width [px].
+    /// Frame width (px).
     pub width: u32,
-    /// Frame height [px].
+    /// Frame height (px).
     pub height: u32,
 }
 

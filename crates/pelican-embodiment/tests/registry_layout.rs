@@ -197,6 +197,21 @@ fn bad_rows_are_rejected_with_row_column_and_limit() {
 }
 
 #[test]
+fn unified_rows_from_plain_vectors_check_width_and_finiteness() {
+    use pelican_embodiment::layout::unified_rows;
+    let ok = unified_rows(&[vec![0.0; 28], vec![1.0; 28]]).expect("two rows");
+    assert_eq!(ok.len(), 2);
+    let err = unified_rows(&[vec![0.0; 28], vec![0.0; 14]])
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("row 1: expected 28"), "{err}");
+    let mut nan = vec![0.0; 28];
+    nan[21] = f64::NAN;
+    let err = unified_rows(&[nan]).unwrap_err().to_string();
+    assert!(err.contains("column 21 (right.gripper)"), "{err}");
+}
+
+#[test]
 fn registry_rejects_unmapped_joints_and_bad_entries() {
     let dir = tempfile::tempdir().expect("tempdir");
     let robot_dir = dir.path().join("two_link");
