@@ -6,6 +6,7 @@
 //! `cargo bench -p pelican-embodiment --bench render`
 //! Python: `$PELICAN_BENCH_PYTHON` or `/work/venvs/embodiment/bin/python` (pins in
 //! tools/fixtures/embodiment/requirements.txt); without it only the Rust figures print.
+//! `PELICAN_BENCH_KEEP=1` keeps the workload JSON and the baseline's last frame (PNG).
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -79,7 +80,8 @@ fn python() -> Option<PathBuf> {
     path.exists().then_some(path)
 }
 
-fn run_baseline(python: &Path, work: &Path, png: &Path) -> Option<f64> {
+/// Baseline frames per second per core: (full frames, FK + projection only).
+fn run_baseline(python: &Path, work: &Path, png: &Path) -> Option<(f64, f64)> {
     let script = Path::new(env!("CARGO_MANIFEST_DIR"))
         .join("../../tools/fixtures/embodiment/bench_render_baseline.py");
     let out = Command::new(python)
@@ -93,7 +95,7 @@ fn run_baseline(python: &Path, work: &Path, png: &Path) -> Option<f64> {
         return None;
     }
     let v: serde_json::Value = serde_json::from_slice(&out.stdout).ok()?;
-    v["fps"].as_f64()
+    Some((v["fps"].as_f64()?, v["geometry_fps"].as_f64()?))
 }
 
 /// CPU time of this thread [s] (Linux schedstat, nanoseconds on CPU), so that frames per second
@@ -160,16 +162,27 @@ fn main() {
                 checksum.wrapping_add(u64::from(canvas.data()[(k * 7919) % canvas.data().len()]));
         }
         let rust_fps = FRAMES_RUST as f64 / (thread_cpu_seconds() - start);
+        let start = thread_cpu_seconds();
+        for k in 0..FRAMES_RUST {
+            let pixels = renderer
+                .project_native(&rows[k % rows.len()])
+                .expect("project");
+            checksum = checksum.wrapping_add(u64::from(pixels[k % pixels.len()].is_some()));
+        }
+        let rust_geometry_fps = FRAMES_RUST as f64 / (thread_cpu_seconds() - start);
         renderer
             .render_native(rows.last().expect("rows"), &mut canvas)
             .expect("render");
-        print!(
-            "{:<16} rust {:>10.0} fps (checksum {checksum})",
-            robot.name(),
-            rust_fps
+        println!("{} (checksum {checksum})", robot.name());
+        let _ = pelican_embodiment::write_png(
+            &tmp.join(format!("{}_rust.png", robot.name())),
+            &canvas.to_image(),
+        );
+        println!(
+            "  rust              full frame {rust_fps:>9.0} fps   FK + projection {rust_geometry_fps:>9.0} fps"
         );
         let Some(py) = python.as_deref() else {
-            println!("  | baseline skipped (no Python with pinocchio + OpenCV)");
+            println!("  baseline skipped (no Python with pinocchio + OpenCV)");
             continue;
         };
         let work = tmp.join(format!("{}.json", robot.name()));
@@ -177,17 +190,25 @@ fn main() {
         std::fs::write(&work, workload(robot, &rows, &renderer, &style).to_string())
             .expect("write workload");
         match run_baseline(py, &work, &png) {
-            Some(py_fps) => {
+            Some((py_fps, py_geometry_fps)) => {
                 let iou = image::open(&png)
                     .map(|im| mask_iou(canvas.data(), im.to_rgb8().as_raw()))
                     .unwrap_or(f64::NAN);
                 println!(
-                    "  | pinocchio+OpenCV {py_fps:>8.0} fps  | ratio {:>6.1}x  | last-frame drawn-pixel IoU {iou:.3}",
-                    rust_fps / py_fps
+                    "  pinocchio+OpenCV  full frame {py_fps:>9.0} fps   FK + projection {py_geometry_fps:>9.0} fps"
+                );
+                println!(
+                    "  ratio             full frame {:>8.1}x     FK + projection {:>8.1}x   (last-frame drawn-pixel IoU {iou:.3})",
+                    rust_fps / py_fps,
+                    rust_geometry_fps / py_geometry_fps
                 );
             }
-            None => println!("  | baseline failed"),
+            None => println!("  baseline failed"),
         }
     }
-    let _ = std::fs::remove_dir_all(&tmp);
+    if std::env::var_os("PELICAN_BENCH_KEEP").is_some() {
+        println!("workloads and baseline frames kept in {}", tmp.display());
+    } else {
+        let _ = std::fs::remove_dir_all(&tmp);
+    }
 }

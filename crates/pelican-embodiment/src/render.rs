@@ -219,6 +219,19 @@ impl<'a> SkeletonRenderer<'a> {
         &self.pixels
     }
 
+    /// FK and projection of every link origin for a row in URDF joint order (the geometry of
+    /// one frame, without drawing); the result is [`SkeletonRenderer::last_pixels`].
+    pub fn project_native(&mut self, q: &[f64]) -> Result<&[Option<[f32; 2]>]> {
+        self.model.forward_into(q, &mut self.poses)?;
+        let camera = self.camera;
+        self.pixels.clear();
+        self.pixels.extend(self.poses.iter().map(|pose| {
+            let p = Point3::from(pose.translation.vector);
+            camera.project_point(&p).map(|[u, v]| [u as f32, v as f32])
+        }));
+        Ok(&self.pixels)
+    }
+
     /// Clears the canvas (only the pixels drawn before) and draws one frame from a row in URDF
     /// joint order.
     pub fn render_native(&mut self, q: &[f64], canvas: &mut Canvas) -> Result<()> {
@@ -228,13 +241,7 @@ impl<'a> SkeletonRenderer<'a> {
 
     /// Draws one frame over whatever the canvas holds (overlay mode).
     pub fn draw_native(&mut self, q: &[f64], canvas: &mut Canvas) -> Result<()> {
-        self.model.forward_into(q, &mut self.poses)?;
-        let camera = self.camera;
-        self.pixels.clear();
-        self.pixels.extend(self.poses.iter().map(|pose| {
-            let p = Point3::from(pose.translation.vector);
-            camera.project_point(&p).map(|[u, v]| [u as f32, v as f32])
-        }));
+        self.project_native(q)?;
         let colour_of = |part: Part, disc: bool| -> Rgb {
             match part {
                 Part::Base => self.style.base,
