@@ -98,6 +98,7 @@ pub fn bimanual_wave(robot: &Robot, frames: usize) -> Result<Vec<UnifiedRow>> {
     let mut rows = Vec::with_capacity(frames);
     for t in 0..frames {
         let phase = t as f64 / (frames - 1) as f64 * std::f64::consts::TAU;
+        // values per actuated joint, already in unified units (opening for grippers)
         let mut q = vec![0.0; model.dof()];
         for (a, &slot) in mapping.joint_slots().iter().enumerate() {
             let side_phase = if slot < UNIFIED_DIM / 2 {
@@ -106,8 +107,8 @@ pub fn bimanual_wave(robot: &Robot, frames: usize) -> Result<Vec<UnifiedRow>> {
                 std::f64::consts::PI
             };
             if slot % (UNIFIED_DIM / 2) == GRIPPER_OFFSET {
-                let g = 0.5 + 0.5 * (phase + side_phase).cos();
-                q[a] = g; // normalised below
+                // the unified gripper slot holds the normalised opening itself
+                q[a] = 0.5 + 0.5 * (phase + side_phase).cos();
                 continue;
             }
             let (lo, hi) = model.actuated_limits(a).unwrap_or((-1.0, 1.0));

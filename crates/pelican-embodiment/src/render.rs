@@ -13,7 +13,7 @@ use nalgebra::{Isometry3, Point3};
 
 use crate::camera::Camera;
 use crate::error::Result;
-use crate::layout::{GRIPPER_OFFSET, SIDE_DIM, Side, SlotTarget, UnifiedMapping, UnifiedRow};
+use crate::layout::{SIDE_DIM, Side, SlotTarget, UnifiedMapping, UnifiedRow};
 use crate::raster::{Canvas, Rgb};
 use crate::registry::Robot;
 use crate::urdf_model::{Clamp, KinematicModel};
@@ -356,10 +356,4 @@ pub fn render_overlay(
             Ok(canvas.to_image())
         })
         .collect()
-}
-
-/// Gripper opening of a side in a unified row (None if the robot has no gripper there).
-pub fn unified_opening(mapping: &UnifiedMapping, side: Side, row: &UnifiedRow) -> Option<f64> {
-    let slot = side.offset() + GRIPPER_OFFSET;
-    mapping.slot(slot).map(|_| row[slot])
 }
