@@ -18,7 +18,8 @@
 //! fx = 525.0  # fy, cx, cy, width, height, T_cam = [16 row-major], distortion = [5]?
 //! ```
 //!
-//! The slot mask is derived from the mapping, so it cannot disagree with it.
+//! The slot mask is derived from the mapping; an optional `slot_mask = [28 x 0/1]` written in the
+//! file for human readers is checked against it.
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -49,6 +50,10 @@ pub struct RegistryEntry {
     pub urdf: String,
     /// Sides in use (one for single-arm robots, two for bimanual ones).
     pub sides: Vec<SideSpec>,
+    /// Optional 28 flags (0 / 1) of the unified slots the robot uses, for readers of the file;
+    /// when given it must equal the mask implied by `sides`.
+    #[serde(default)]
+    pub slot_mask: Option<Vec<u8>>,
     /// Default cameras by name.
     #[serde(default)]
     pub cameras: BTreeMap<String, CameraSpec>,
@@ -92,6 +97,29 @@ impl Robot {
             });
         }
         let mapping = UnifiedMapping::new(&model, &entry.sides)?;
+        if let Some(stated) = &entry.slot_mask {
+            let derived = mapping.slot_mask();
+            let mismatch = (stated.len() != UNIFIED_DIM)
+                .then(|| format!("has {} entries, expected {UNIFIED_DIM}", stated.len()))
+                .or_else(|| {
+                    (0..UNIFIED_DIM)
+                        .find(|&i| (stated[i] != 0) != derived[i])
+                        .map(|i| {
+                            format!(
+                                "slot {i} ({}) says {} but the sides {} it",
+                                slot_name(i),
+                                stated[i],
+                                if derived[i] { "use" } else { "do not use" }
+                            )
+                        })
+                });
+            if let Some(message) = mismatch {
+                return Err(EmbodimentError::Registry {
+                    robot: entry.name.clone(),
+                    message: format!("slot_mask {message}"),
+                });
+            }
+        }
         let mut cameras = BTreeMap::new();
         for (name, spec) in &entry.cameras {
             let camera = Camera::new(spec.clone()).map_err(|e| EmbodimentError::Registry {

@@ -244,6 +244,27 @@ fn registry_rejects_unmapped_joints_and_bad_entries() {
     .expect("write");
     let err = Registry::load(dir.path()).unwrap_err().to_string();
     assert!(err.contains("colour"), "{err}");
+    let mut mask = vec![0u8; 28];
+    mask[14] = 1;
+    let with_mask = |mask: &[u8]| {
+        entry("\"j1\", \"j2\"").replacen(
+            "[[sides]]",
+            &format!("slot_mask = {mask:?}\n[[sides]]"),
+            1,
+        )
+    };
+    std::fs::write(robot_dir.join("robot.toml"), with_mask(&mask)).expect("write");
+    let err = Registry::load(dir.path()).unwrap_err().to_string();
+    assert!(
+        err.contains("slot 15 (right.arm[1]) says 0 but the sides use it"),
+        "{err}"
+    );
+    mask[15] = 1;
+    std::fs::write(robot_dir.join("robot.toml"), with_mask(&mask)).expect("write");
+    assert!(
+        Registry::load(dir.path()).is_ok(),
+        "a matching slot_mask is accepted"
+    );
     std::fs::write(robot_dir.join("robot.toml"), entry("\"j1\", \"j2\"")).expect("write");
     let reg = Registry::load(dir.path()).expect("mesh-naming URDF loads as a skeleton");
     let robot = reg.get("two_link").expect("robot");
