@@ -245,3 +245,27 @@ fn moe_output_is_shared_plus_ramped_routed_branch() {
     assert_eq!(routed_ramp(1000, 2000), 0.5);
     assert_eq!(routed_ramp(5000, 2000), 1.0);
 }
+
+#[test]
+fn dense_and_sparse_expert_dispatch_agree_in_value_and_gradient() {
+    use pelican_models::world_model::moe::Dispatch;
+    let moe = tiny_moe(8);
+    let u = candle_core::Var::from_tensor(&randn(&mut rng(9), &[50, 16], &Device::Cpu).unwrap())
+        .unwrap();
+    let w = randn(&mut rng(10), &[50, 16], &Device::Cpu).unwrap();
+    let (ys, _) = moe
+        .forward_with(u.as_tensor(), 0.7, Dispatch::Sparse)
+        .unwrap();
+    let (yd, _) = moe
+        .forward_with(u.as_tensor(), 0.7, Dispatch::Dense)
+        .unwrap();
+    assert!(max_abs_diff(&ys, &yd) < 1e-5);
+    let gs = (ys * &w).unwrap().sum_all().unwrap().backward().unwrap();
+    let gd = (yd * &w).unwrap().sum_all().unwrap().backward().unwrap();
+    assert!(
+        max_abs_diff(
+            gs.get(u.as_tensor()).unwrap(),
+            gd.get(u.as_tensor()).unwrap()
+        ) < 1e-5
+    );
+}

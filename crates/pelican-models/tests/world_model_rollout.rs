@@ -71,8 +71,9 @@ fn rollouts_are_deterministic_per_seed_and_independent_of_batching() {
     };
     let (a, stats) = run(&model, &first, &cands, 7, &opts);
     assert!(stats.shared_prefill);
-    // 1 shared prefill + per frame (4 denoising + 1 commit) for 2 generated frames.
-    assert_eq!(stats.network_passes, 1 + 2 * 5);
+    // 1 shared prefill, 4 denoising passes per generated frame, and a commit pass for every
+    // generated frame but the last (nothing attends to it).
+    assert_eq!(stats.network_passes, 1 + 2 * 4 + 1);
     assert_eq!(
         a.iter().map(|c| c.index).collect::<Vec<_>>(),
         vec![0, 1, 2, 3]

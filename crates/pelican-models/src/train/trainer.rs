@@ -441,6 +441,7 @@ impl Trainer {
                 &text,
                 Some(&actions),
                 StreamHooks {
+                    commit_last: false,
                     noise: &mut noise,
                     check: &mut check,
                     observe: Some(&mut observe),

@@ -189,6 +189,8 @@ pub type StateObserver<'a> = &'a mut dyn FnMut(usize, f64, &Tensor) -> Result<()
 
 /// Callbacks and controls of a streaming generation.
 pub struct StreamHooks<'a> {
+    /// Commit the last generated chunk too (needed only to keep streaming afterwards).
+    pub commit_last: bool,
     /// Noise for (frame, step) of shape `[B, C, 1, H, W]`.
     pub noise: &'a mut dyn FnMut(usize, usize) -> Result<Tensor>,
     /// Called before every network pass with the passes done so far.
@@ -270,6 +272,7 @@ pub fn generate_streaming(
     hooks: StreamHooks<'_>,
 ) -> Result<Tensor> {
     let StreamHooks {
+        commit_last,
         noise,
         check,
         mut observe,
@@ -320,9 +323,11 @@ pub fn generate_streaming(
         if let Some(obs) = observe.as_deref_mut() {
             obs(frame, 0.0, &x0)?;
         }
-        check(passes)?;
-        cached_pass(model, cache, &x0, frame, 0.0, false, text, actions, true)?;
-        passes += 1;
+        if frame + 1 < total_frames || commit_last {
+            check(passes)?;
+            cached_pass(model, cache, &x0, frame, 0.0, false, text, actions, true)?;
+            passes += 1;
+        }
         outputs.push(x0);
     }
     if outputs.is_empty() {

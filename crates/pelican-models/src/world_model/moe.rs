@@ -29,7 +29,30 @@ impl Ffn {
     pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
         Ok(self.fc2.forward(&gelu(&self.fc1.forward(x)?)?)?)
     }
+
+    /// `(W1 [hidden, D], W2 [D, hidden])`.
+    pub fn weights(&self) -> (&Tensor, &Tensor) {
+        (self.fc1.weight(), self.fc2.weight())
+    }
 }
+
+/// How routed experts are evaluated. Both give the same result (the mixture weight of an
+/// unselected expert is exactly zero); they differ in cost.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Dispatch {
+    /// Each expert runs only on its tokens (`index_select` / `index_add`): `K_r / N_r` of the
+    /// routed FLOPs, about six tensor ops per expert.
+    Sparse,
+    /// All experts run on all tokens as two batched GEMMs: `N_r / K_r` times the routed FLOPs
+    /// but a handful of ops, which wins when passes are small and op overhead dominates
+    /// (streaming chunks on CPU).
+    Dense,
+}
+
+/// Extra FLOPs that [`Dispatch::Dense`] may spend to save the sparse path's per-expert op
+/// overhead (about eight experts x six ops of some tens of microseconds on CPU, i.e. the
+/// time of ~16 MFLOP at this machine's effective 10-20 GFLOP/s).
+pub const DENSE_DISPATCH_EXTRA_FLOPS: usize = 16_000_000;
 
 /// The routing decision for a set of tokens.
 #[derive(Clone, Debug)]
@@ -124,8 +147,27 @@ impl Moe {
     }
 
     /// eq:moe: `shared(u) + s_r * sum_J g_i E_i(u)` for `u [N, D]`, plus this layer's
-    /// routing statistics. Tokens are dispatched sparsely: expert `i` runs only on its tokens.
+    /// routing statistics. Dispatch is dense when that costs at most
+    /// [`DENSE_DISPATCH_EXTRA_FLOPS`] more than sparse, sparse otherwise.
     pub fn forward(&self, u: &Tensor, routed_scale: f64) -> Result<(Tensor, LayerRoutingStats)> {
+        let (n, d) = u.dims2()?;
+        let unselected = self.cfg.num_routed - self.cfg.top_k;
+        let extra = n * unselected * 4 * d * self.cfg.expert_hidden;
+        let dispatch = if extra <= DENSE_DISPATCH_EXTRA_FLOPS {
+            Dispatch::Dense
+        } else {
+            Dispatch::Sparse
+        };
+        self.forward_with(u, routed_scale, dispatch)
+    }
+
+    /// [`Moe::forward`] with an explicit dispatch strategy.
+    pub fn forward_with(
+        &self,
+        u: &Tensor,
+        routed_scale: f64,
+        dispatch: Dispatch,
+    ) -> Result<(Tensor, LayerRoutingStats)> {
         let (n, d) = u.dims2()?;
         let nr = self.cfg.num_routed;
         let routing = self.route(u)?;
@@ -144,7 +186,9 @@ impl Moe {
             });
         }
         let mut routed_out = Tensor::zeros((n, d), u.dtype(), u.device())?;
-        if routed_scale != 0.0 {
+        if routed_scale != 0.0 && dispatch == Dispatch::Dense {
+            routed_out = self.dense_routed(u, &routing.weights)?;
+        } else if routed_scale != 0.0 {
             for (i, rows) in per_expert.iter().enumerate() {
                 if rows.is_empty() {
                     continue;
@@ -173,6 +217,24 @@ impl Moe {
                 balance_term,
             },
         ))
+    }
+
+    /// `sum_i g_i E_i(u)` with every expert on every token: `[N, N_r h]` then `[N_r, N, D]`.
+    fn dense_routed(&self, u: &Tensor, weights: &Tensor) -> Result<Tensor> {
+        let n = u.dim(0)?;
+        let nr = self.routed.len();
+        let h = self.cfg.expert_hidden;
+        let w1: Vec<&Tensor> = self.routed.iter().map(|e| e.weights().0).collect();
+        let w2t: Vec<Tensor> = self
+            .routed
+            .iter()
+            .map(|e| e.weights().1.t())
+            .collect::<candle_core::Result<_>>()?;
+        let hidden = gelu(&u.matmul(&Tensor::cat(&w1, 0)?.t()?)?)?; // [N, N_r h]
+        let hidden = hidden.reshape((n, nr, h))?.transpose(0, 1)?.contiguous()?; // [N_r, N, h]
+        let y = hidden.matmul(&Tensor::stack(&w2t, 0)?.contiguous()?)?; // [N_r, N, D]
+        let g = weights.t()?.contiguous()?.unsqueeze(2)?; // [N_r, N, 1]
+        Ok(y.broadcast_mul(&g)?.sum(0)?)
     }
 
     /// `N_r * sum_i f_i P_i` with `f_i = count_i / (N K)` (constant) and

@@ -139,28 +139,24 @@ fn stack_opt(items: Vec<Option<Tensor>>, field: &'static str) -> Result<Option<T
     })?))
 }
 
+/// Whether every candidate has the same frame-0 conditions (state `a_0` and action-video
+/// latent frame 0), so that one prefill of the first frame serves them all.
 fn frame0_equal(cands: &[CandidateActions]) -> Result<bool> {
+    let same = |a: &Option<Tensor>, b: &Option<Tensor>, dim: usize| -> Result<bool> {
+        Ok(match (a, b) {
+            (Some(a), Some(b)) => {
+                let d = (a.narrow(dim, 0, 1)? - b.narrow(dim, 0, 1)?)?;
+                d.abs()?.sum_all()?.to_scalar::<f32>()? == 0.0
+            }
+            (None, None) => true,
+            _ => false,
+        })
+    };
     let first = &cands[0];
     for c in &cands[1..] {
-        for (a, b) in [(&first.values, &c.values)] {
-            if let (Some(a), Some(b)) = (a, b) {
-                let d = (a.narrow(0, 0, 1)? - b.narrow(0, 0, 1)?)?
-                    .abs()?
-                    .sum_all()?
-                    .to_scalar::<f32>()?;
-                if d != 0.0 {
-                    return Ok(false);
-                }
-            }
-        }
-        if let (Some(a), Some(b)) = (&first.video_latents, &c.video_latents) {
-            let d = (a.narrow(1, 0, 1)? - b.narrow(1, 0, 1)?)?
-                .abs()?
-                .sum_all()?
-                .to_scalar::<f32>()?;
-            if d != 0.0 {
-                return Ok(false);
-            }
+        if !same(&first.values, &c.values, 0)? || !same(&first.video_latents, &c.video_latents, 1)?
+        {
+            return Ok(false);
         }
     }
     Ok(true)
@@ -306,6 +302,7 @@ pub fn rollout(
                     &text,
                     Some(&actions),
                     StreamHooks {
+                        commit_last: false,
                         noise: &mut noise,
                         check: &mut chk,
                         observe: None,
