@@ -135,6 +135,12 @@ fn patch_tokenizer_saves_loads_and_rejects_bad_shapes() {
     let dir = tempfile::tempdir().unwrap();
     tok.save(dir.path()).unwrap();
     let back = PatchTokenizer::load(dir.path(), &Device::Cpu).unwrap();
+    let boxed = pelican_models::tokenizer::load_tokenizer(dir.path(), &Device::Cpu).unwrap();
+    assert_eq!(boxed.latent_channels(), 16);
+    let err = pelican_models::tokenizer::load_tokenizer(&dir.path().join("missing"), &Device::Cpu)
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("tokenizer"), "{err}");
     let v = clip(5, 5, 16, 16);
     let a = tok.encode(&v).unwrap();
     let b = back.encode(&v).unwrap();

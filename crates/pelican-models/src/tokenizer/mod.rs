@@ -31,7 +31,7 @@ pub const WAN_LATENT_STD: [f32; 16] = [
 ];
 
 /// A video tokenizer with a causal `1 + T/r_t` temporal grouping.
-pub trait VideoTokenizer: Send + Sync {
+pub trait VideoTokenizer: Send + Sync + std::fmt::Debug {
     /// `C_z`.
     fn latent_channels(&self) -> usize;
     /// `r_t` (4).
@@ -42,6 +42,27 @@ pub trait VideoTokenizer: Send + Sync {
     fn encode(&self, video: &Tensor) -> Result<Tensor>;
     /// Inverse of [`VideoTokenizer::encode`]; output clamped to `[-1, 1]`.
     fn decode(&self, latents: &Tensor) -> Result<Tensor>;
+}
+
+/// Load the tokenizer stored in `dir`: a [`PatchTokenizer`] (`tokenizer.json`) or a diffusers
+/// Wan2.1 VAE folder (`diffusion_pytorch_model.safetensors`).
+pub fn load_tokenizer(
+    dir: &std::path::Path,
+    device: &candle_core::Device,
+) -> Result<Box<dyn VideoTokenizer>> {
+    if dir.join("tokenizer.json").exists() {
+        Ok(Box::new(PatchTokenizer::load(dir, device)?))
+    } else if dir.join("diffusion_pytorch_model.safetensors").exists() {
+        Ok(Box::new(WanVae::load(dir, device)?))
+    } else {
+        Err(input_err(
+            "tokenizer",
+            format!(
+                "{} holds neither tokenizer.json nor diffusion_pytorch_model.safetensors",
+                dir.display()
+            ),
+        ))
+    }
 }
 
 /// Validate a video tensor against a tokenizer's factors; returns `(B, T_video, H, W)`.

@@ -209,6 +209,19 @@ impl DitConfig {
         c
     }
 
+    /// A preset by name: `report`, `cpu_small` or `tiny`.
+    pub fn preset(name: &str) -> Result<Self> {
+        match name {
+            "report" => Ok(Self::report()),
+            "cpu_small" => Ok(Self::cpu_small()),
+            "tiny" => Ok(Self::tiny()),
+            other => Err(config_err(
+                "preset",
+                format!("unknown preset `{other}` (report, cpu_small, tiny)"),
+            )),
+        }
+    }
+
     pub fn head_dim(&self) -> usize {
         self.model_channels / self.num_heads.max(1)
     }
