@@ -24,15 +24,32 @@ fn median(mut v: Vec<f64>) -> f64 {
     v[v.len() / 2]
 }
 
-fn time<T>(repeats: usize, mut f: impl FnMut() -> T) -> (f64, T) {
+/// CPU seconds (user + system, all threads) of this process, from /proc/self/stat.
+fn cpu_seconds() -> f64 {
+    let stat = std::fs::read_to_string("/proc/self/stat").unwrap_or_default();
+    // fields after the parenthesised command name; utime and stime are fields 14 and 15
+    let rest = stat.rsplit_once(')').map_or("", |(_, r)| r);
+    let f: Vec<f64> = rest
+        .split_whitespace()
+        .filter_map(|x| x.parse().ok())
+        .collect();
+    // rest starts at field 3 (state, not numeric, skipped by the filter), so utime = f[10]
+    let ticks = f.get(10).copied().unwrap_or(f64::NAN) + f.get(11).copied().unwrap_or(f64::NAN);
+    ticks / 100.0 // USER_HZ is 100 on Linux
+}
+
+/// Median wall and CPU seconds of `repeats` runs after one warm-up, and the last output.
+fn time<T>(repeats: usize, mut f: impl FnMut() -> T) -> ((f64, f64), T) {
     let mut out = f(); // warm-up
-    let mut times = Vec::with_capacity(repeats);
+    let mut wall = Vec::with_capacity(repeats);
+    let mut cpu = Vec::with_capacity(repeats);
     for _ in 0..repeats {
-        let t0 = Instant::now();
+        let (t0, c0) = (Instant::now(), cpu_seconds());
         out = f();
-        times.push(t0.elapsed().as_secs_f64());
+        wall.push(t0.elapsed().as_secs_f64());
+        cpu.push(cpu_seconds() - c0);
     }
-    (median(times), out)
+    ((median(wall), median(cpu)), out)
 }
 
 /// Hidden state of every row's last token (all rows have the same length here).
@@ -65,12 +82,19 @@ fn main() {
     let python = std::env::var("PELICAN_BENCH_PYTHON").unwrap_or_else(|_| "python3".into());
     let script = repo.join("tools/fixtures/evaluator/bench_transformers.py");
     println!("transformers baseline: {python} {}", script.display());
-    let status = Command::new(&python)
-        .arg(&script)
-        .arg(&dir)
-        .arg("--repeats")
-        .arg(repeats.to_string())
-        .status();
+    let reuse =
+        std::env::var("PELICAN_BENCH_REUSE").is_ok() && dir.join("transformers.json").exists();
+    let status = if reuse {
+        println!("reusing the transformers timings in {}", dir.display());
+        Command::new("true").status()
+    } else {
+        Command::new(&python)
+            .arg(&script)
+            .arg(&dir)
+            .arg("--repeats")
+            .arg(repeats.to_string())
+            .status()
+    };
     match status {
         Ok(s) if s.success() => {}
         other => {
@@ -91,11 +115,14 @@ fn main() {
         baseline["batch"], baseline["frames"], baseline["seq_len"], baseline["threads"]
     );
     println!(
-        "| dtype | transformers s | candle full s | ratio | candle shared-prefix s | ratio | vision s | text s | max|diff| last hidden |"
+        "| dtype, clock | transformers s | candle full s | ratio | candle shared-prefix s | ratio | candle vision s | candle text s | max|diff| last hidden |"
     );
     println!("|---|---|---|---|---|---|---|---|---|");
+    let only = std::env::var("PELICAN_BENCH_DTYPES").unwrap_or_else(|_| "f32,bf16".into());
     for (name, dtype) in [("f32", DType::F32), ("bf16", DType::BF16)] {
-        bench_dtype(&dir, name, dtype, &inputs, &baseline, repeats);
+        if only.split(',').any(|d| d == name) {
+            bench_dtype(&dir, name, dtype, &inputs, &baseline, repeats);
+        }
     }
 }
 
@@ -117,14 +144,14 @@ fn bench_dtype(
     };
     let cfg = model.config().clone();
     let prefix = shared_text_prefix(&inputs.input_ids, cfg.image_token_id, cfg.video_token_id);
-    let (full_s, full) = time(repeats, || model.forward(inputs).expect("forward"));
-    let (shared_s, shared) = time(repeats, || {
+    let ((shared_s, shared_cpu), shared) = time(repeats, || {
         model
             .forward_with_prefix(inputs, prefix)
             .expect("forward_with_prefix")
     });
+    let ((full_s, full_cpu), full) = time(repeats, || model.forward(inputs).expect("forward"));
     let pixels = inputs.pixel_values_videos.as_ref().expect("videos");
-    let (vision_s, _) = time(repeats, || {
+    let ((vision_s, _), _) = time(repeats, || {
         model
             .vision()
             .forward(pixels, &inputs.video_grid_thw, "pixel_values_videos")
@@ -138,11 +165,19 @@ fn bench_dtype(
     let hf = baseline[format!("{name}_seconds")]
         .as_f64()
         .unwrap_or(f64::NAN);
+    let hf_cpu = baseline[format!("{name}_cpu_seconds")]
+        .as_f64()
+        .unwrap_or(f64::NAN);
     println!(
-        "| {name} | {hf:.3} | {full_s:.3} | {:.2}x | {shared_s:.3} | {:.2}x | {vision_s:.3} | {:.3} | {diff:.2e} |",
+        "| {name} wall | {hf:.3} | {full_s:.3} | {:.2}x | {shared_s:.3} | {:.2}x | {vision_s:.3} | {:.3} | {diff:.2e} |",
         hf / full_s,
         hf / shared_s,
         full_s - vision_s,
+    );
+    println!(
+        "| {name} cpu | {hf_cpu:.3} | {full_cpu:.3} | {:.2}x | {shared_cpu:.3} | {:.2}x | | | |",
+        hf_cpu / full_cpu,
+        hf_cpu / shared_cpu,
     );
     println!(
         "  (shared prefix: {prefix} of {} tokens per row)",

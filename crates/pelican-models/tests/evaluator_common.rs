@@ -7,6 +7,16 @@ use std::path::PathBuf;
 use candle_core::{Device, Tensor};
 use pelican_models::evaluator::RgbFrame;
 
+/// Every processed input of the fixtures (`inputs_{case}.safetensors`).
+pub const CASES: [&str; 6] = [
+    "text",
+    "image",
+    "video",
+    "image_video",
+    "resized",
+    "scoring",
+];
+
 /// The committed fixtures of tools/fixtures/evaluator/gen_qwen3vl_fixtures.py.
 pub fn fixtures() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/evaluator")

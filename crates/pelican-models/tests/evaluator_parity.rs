@@ -3,22 +3,16 @@
 //! and logits for every position, base model and LoRA-merged model, in f32.
 #![cfg(feature = "evaluator")]
 
-use candle_core::{DType, Device};
+use std::collections::HashMap;
+
+use candle_core::{DType, Device, Tensor};
 use pelican_models::evaluator::forward_io::read_inputs;
 use pelican_models::evaluator::{LoraAdapter, Qwen3VlConfig, Qwen3VlModel};
 
 mod evaluator_common;
-use evaluator_common::{fixtures, load, max_abs_diff};
+use evaluator_common::{CASES, fixtures, load, max_abs_diff};
 
 const TOL: f32 = 1e-4;
-const CASES: [&str; 6] = [
-    "text",
-    "image",
-    "video",
-    "image_video",
-    "resized",
-    "scoring",
-];
 const LOGIT_CASES: [&str; 4] = ["text", "image", "video", "image_video"];
 
 fn check_model(name: &str, with_lora: bool) {
@@ -146,4 +140,92 @@ fn bad_inputs_are_refused_with_the_field() {
     inputs.input_ids[0][0] = 100_000;
     let err = model.forward(&inputs).unwrap_err().to_string();
     assert!(err.contains("vocab_size"), "{err}");
+}
+
+#[test]
+fn forward_files_writes_transformers_hidden_and_logits() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("out.safetensors");
+    let dir = fixtures().join("tiny_b");
+    let summary = pelican_models::evaluator::forward_io::forward_files(
+        &dir.join("model"),
+        Some(&dir.join("adapter")),
+        &fixtures().join("inputs_image_video.safetensors"),
+        &out,
+        DType::F32,
+        &Device::Cpu,
+    )
+    .unwrap();
+    assert_eq!(summary.lora.as_ref().map(|r| r.patched.len()), Some(21));
+    let got = candle_core::safetensors::load(&out, &Device::Cpu).unwrap();
+    let expected = load("tiny_b/out_image_video.safetensors");
+    assert_eq!(
+        got["hidden"].dims(),
+        &[1, summary.seq_len, summary.hidden_size]
+    );
+    assert_eq!(
+        got["logits"].dims(),
+        &[1, summary.seq_len, summary.vocab_size]
+    );
+    let h = got["hidden"].squeeze(0).unwrap();
+    let l = got["logits"].squeeze(0).unwrap();
+    assert!(max_abs_diff(&h, &expected["hidden_lora"]) <= TOL);
+    assert!(max_abs_diff(&l, &expected["logits_lora"]) <= TOL);
+}
+
+#[test]
+fn sharded_checkpoint_loads_like_the_single_file() {
+    let src = fixtures().join("tiny_a/model");
+    let tmp = tempfile::tempdir().unwrap();
+    std::fs::copy(src.join("config.json"), tmp.path().join("config.json")).unwrap();
+    let all = load("tiny_a/model/model.safetensors");
+    let mut names: Vec<&String> = all.keys().collect();
+    names.sort();
+    let (first, second) = names.split_at(names.len() / 2);
+    let mut weight_map = serde_json::Map::new();
+    for (file, part) in [
+        ("model-00001-of-00002.safetensors", first),
+        ("model-00002-of-00002.safetensors", second),
+    ] {
+        let shard: HashMap<String, Tensor> = part
+            .iter()
+            .map(|n| ((*n).clone(), all[*n].clone()))
+            .collect();
+        candle_core::safetensors::save(&shard, tmp.path().join(file)).unwrap();
+        for n in part {
+            weight_map.insert((*n).clone(), serde_json::Value::String(file.into()));
+        }
+    }
+    let index = serde_json::json!({"metadata": {}, "weight_map": weight_map});
+    std::fs::write(
+        tmp.path().join("model.safetensors.index.json"),
+        index.to_string(),
+    )
+    .unwrap();
+    let (sharded, _) = Qwen3VlModel::load(tmp.path(), None, DType::F32, &Device::Cpu).unwrap();
+    let (single, _) = Qwen3VlModel::load(&src, None, DType::F32, &Device::Cpu).unwrap();
+    let inputs = read_inputs(&fixtures().join("inputs_video.safetensors")).unwrap();
+    let a = sharded.forward(&inputs).unwrap();
+    let b = single.forward(&inputs).unwrap();
+    assert_eq!(max_abs_diff(&a, &b), 0.0);
+}
+
+#[test]
+fn reduced_precision_runs_close_to_f32() {
+    let dir = fixtures().join("tiny_a/model");
+    let inputs = read_inputs(&fixtures().join("inputs_image_video.safetensors")).unwrap();
+    let expected = load("tiny_a/out_image_video.safetensors");
+    for (dtype, tol) in [(DType::BF16, 0.25), (DType::F16, 0.03)] {
+        let (model, _) = Qwen3VlModel::load(&dir, None, dtype, &Device::Cpu).unwrap();
+        let h = model
+            .forward(&inputs)
+            .unwrap()
+            .squeeze(0)
+            .unwrap()
+            .to_dtype(DType::F32)
+            .unwrap();
+        let d = max_abs_diff(&h, &expected["hidden_base"]);
+        println!("{dtype:?}: hidden max|diff| vs transformers f32 = {d:.3}");
+        assert!(d <= tol, "{dtype:?} differs by {d}");
+    }
 }

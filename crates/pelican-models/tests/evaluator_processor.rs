@@ -10,7 +10,7 @@ use pelican_models::evaluator::processor::{Content, Message, Part, Qwen3VlProces
 use serde_json::Value;
 
 mod evaluator_common;
-use evaluator_common::{fixtures, frame, load, spec};
+use evaluator_common::{CASES, fixtures, frame, load, spec};
 
 fn messages(spec: &Value, tensors: &HashMap<String, Tensor>, fps: f64) -> Vec<Message> {
     let (mut ni, mut nv) = (0, 0);
@@ -87,19 +87,39 @@ fn max_diff(a: &[f32], b: &Tensor) -> f32 {
         .fold(0.0, f32::max)
 }
 
+/// Pixel values within 1e-5 and identical grids, or both absent.
+fn check_pixels(
+    case: &str,
+    t: &HashMap<String, Tensor>,
+    key: &str,
+    got: &[f32],
+    got_grids: &[[usize; 3]],
+    grid_key: &str,
+) {
+    match t.get(key) {
+        Some(p) => {
+            assert_eq!(
+                got_grids,
+                grids(&t[grid_key]).as_slice(),
+                "{case}: {grid_key}"
+            );
+            let d = max_diff(got, p);
+            println!("{case}: {key} max|diff| = {d:.2e}");
+            assert!(d <= 1e-5, "{case}: {key} differ by {d}");
+        }
+        None => assert!(
+            got.is_empty() && got_grids.is_empty(),
+            "{case}: unexpected {key}"
+        ),
+    }
+}
+
 #[test]
 fn processor_matches_transformers_on_every_fixture_input() {
     let spec = spec();
     let fps = spec["_meta"]["video_fps"].as_f64().unwrap();
     let proc = Qwen3VlProcessor::load(&fixtures().join("tiny_a/model")).unwrap();
-    for case in [
-        "text",
-        "image",
-        "video",
-        "image_video",
-        "resized",
-        "scoring",
-    ] {
+    for case in CASES {
         let t = load(&format!("inputs_{case}.safetensors"));
         let out = proc.process(&messages(&spec[case], &t, fps)).unwrap();
         assert_eq!(
@@ -116,30 +136,22 @@ fn processor_matches_transformers_on_every_fixture_input() {
             .map(|&x| x as u32)
             .collect();
         assert_eq!(out.input_ids, ids, "{case}: input_ids");
-        if let Some(p) = t.get("pixel_values") {
-            assert_eq!(
-                out.image_grid_thw,
-                grids(&t["image_grid_thw"]),
-                "{case}: image_grid_thw"
-            );
-            let d = max_diff(&out.pixel_values, p);
-            println!("{case}: pixel_values max|diff| = {d:.2e}");
-            assert!(d <= 1e-5, "{case}: pixel_values differ by {d}");
-        } else {
-            assert!(out.pixel_values.is_empty());
-        }
-        if let Some(p) = t.get("pixel_values_videos") {
-            assert_eq!(
-                out.video_grid_thw,
-                grids(&t["video_grid_thw"]),
-                "{case}: video_grid_thw"
-            );
-            let d = max_diff(&out.pixel_values_videos, p);
-            println!("{case}: pixel_values_videos max|diff| = {d:.2e}");
-            assert!(d <= 1e-5, "{case}: pixel_values_videos differ by {d}");
-        } else {
-            assert!(out.pixel_values_videos.is_empty());
-        }
+        check_pixels(
+            case,
+            &t,
+            "pixel_values",
+            &out.pixel_values,
+            &out.image_grid_thw,
+            "image_grid_thw",
+        );
+        check_pixels(
+            case,
+            &t,
+            "pixel_values_videos",
+            &out.pixel_values_videos,
+            &out.video_grid_thw,
+            "video_grid_thw",
+        );
     }
 }
 

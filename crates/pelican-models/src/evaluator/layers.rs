@@ -102,7 +102,7 @@ impl Linear {
         let dims = x.dims().to_vec();
         let in_dim = *dims.last().unwrap_or(&0);
         let rows = x.elem_count() / in_dim.max(1);
-        let y = x.reshape((rows, in_dim))?.matmul(&self.weight_t)?;
+        let y = gemm(&x.reshape((rows, in_dim))?, &self.weight_t)?;
         let y = match &self.bias {
             Some(b) => y.broadcast_add(b)?,
             None => y,
@@ -115,7 +115,18 @@ impl Linear {
     }
 }
 
-/// RMSNorm computed in f32 and cast back, as transformers' `Qwen3VLTextRMSNorm`.
+/// `a @ b` for 2-D tensors: OpenBLAS for f32 on the CPU when the `openblas` feature is on,
+/// candle's GEMM otherwise.
+pub fn gemm(a: &Tensor, b: &Tensor) -> candle_core::Result<Tensor> {
+    #[cfg(feature = "openblas")]
+    if a.dtype() == DType::F32 && a.device().is_cpu() {
+        return super::blas::matmul(a, b);
+    }
+    a.matmul(b)
+}
+
+/// RMSNorm as transformers' `Qwen3VLTextRMSNorm`: accumulated in f32, `x / sqrt(mean(x^2) + eps)
+/// * weight`, run by candle's fused (row-parallel) kernel.
 #[derive(Debug, Clone)]
 pub struct RmsNorm {
     weight: Tensor,
@@ -131,15 +142,12 @@ impl RmsNorm {
     }
 
     pub fn forward(&self, x: &Tensor) -> candle_core::Result<Tensor> {
-        let dtype = x.dtype();
-        let xf = x.to_dtype(DType::F32)?;
-        let var = xf.sqr()?.mean_keepdim(candle_core::D::Minus1)?;
-        let normed = xf.broadcast_div(&(var + self.eps)?.sqrt()?)?;
-        normed.to_dtype(dtype)?.broadcast_mul(&self.weight)
+        candle_nn::ops::rms_norm(&x.contiguous()?, &self.weight, self.eps as f32)
     }
 }
 
-/// LayerNorm (eps 1e-6 in Qwen3-VL's vision tower), computed in f32.
+/// LayerNorm (eps 1e-6 in Qwen3-VL's vision tower), computed in f32 with the two-pass
+/// variance (candle's fused kernel uses E[x^2] - E[x]^2, which loses digits on large means).
 #[derive(Debug, Clone)]
 pub struct LayerNorm {
     weight: Tensor,

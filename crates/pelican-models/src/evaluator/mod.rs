@@ -14,8 +14,11 @@
 //! - [`processor`]: chat template, placeholder expansion, tokenizer, pixel inputs.
 //! - [`scoring`]: the `Evaluator`: frame sampling, prompt, batched scoring with a shared prefix.
 //! - [`heads`]: q / p / a heads, utility and success decision.
+//! - `blas` (feature `openblas`): f32 GEMM through the system OpenBLAS.
 //! - [`error`]: the layer's error type.
 
+#[cfg(feature = "openblas")]
+pub mod blas;
 pub mod config;
 pub mod error;
 pub mod forward_io;

@@ -87,8 +87,8 @@ impl DecoderLayer {
         let (k, v) = match past {
             Some((pk, pv)) => {
                 let (_, kv, p, hd) = pk.dims4()?;
-                let pk = pk.broadcast_as((b, kv, p, hd))?;
-                let pv = pv.broadcast_as((b, kv, p, hd))?;
+                let pk = pk.broadcast_as((b, kv, p, hd))?.contiguous()?;
+                let pv = pv.broadcast_as((b, kv, p, hd))?.contiguous()?;
                 (
                     Tensor::cat(&[&pk, &k_own], 2)?,
                     Tensor::cat(&[&pv, &v_own], 2)?,

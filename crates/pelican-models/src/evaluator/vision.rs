@@ -11,7 +11,7 @@ use candle_core::{DType, Device, Tensor};
 
 use super::config::VisionConfig;
 use super::error::EvaluatorError;
-use super::layers::{LayerNorm, Linear, Weights, attention};
+use super::layers::{LayerNorm, Linear, Weights, attention, gemm};
 
 /// Grid of one image or video in patches: (temporal, height, width).
 pub type GridThw = [usize; 3];
@@ -321,7 +321,7 @@ impl VisionTower {
         self.check_inputs(pixel_values, grids, field)?;
         let dtype = self.patch_w_t.dtype();
         let x = pixel_values.to_device(&self.device)?.to_dtype(dtype)?;
-        let x = x.matmul(&self.patch_w_t)?.broadcast_add(&self.patch_b)?;
+        let x = gemm(&x, &self.patch_w_t)?.broadcast_add(&self.patch_b)?;
         let x = (x + self.position_embedding(grids)?)?;
         let (cos, sin) = self.rotary(grids)?;
         let mut chunks = Vec::new();
