@@ -36,6 +36,23 @@ pub struct MoeConfig {
     pub routed_ramp_steps: u64,
 }
 
+impl MoeConfig {
+    /// The report's MoE: 1 shared + 8 routed experts, top-2, `kappa_r = 2.5`, with expert
+    /// width `expert_hidden` and an `s_r` ramp over `ramp_steps` iterations.
+    pub fn pelican(expert_hidden: usize, ramp_steps: u64) -> Self {
+        Self {
+            num_shared: 1,
+            num_routed: 8,
+            top_k: 2,
+            expert_hidden,
+            route_scale: 2.5,
+            bias_update_rate: 1e-3,
+            aux_loss_weight: 1e-3,
+            routed_ramp_steps: ramp_steps,
+        }
+    }
+}
+
 /// Action-value pathway (eq:action_state_delta .. eq:action_film).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct ActionConfig {
@@ -118,16 +135,7 @@ impl DitConfig {
                 num_blocks: 14,
                 ffn_hidden: d,
             }),
-            moe: Some(MoeConfig {
-                num_shared: 1,
-                num_routed: 8,
-                top_k: 2,
-                expert_hidden: d,
-                route_scale: 2.5,
-                bias_update_rate: 1e-3,
-                aux_loss_weight: 1e-3,
-                routed_ramp_steps: 2000,
-            }),
+            moe: Some(MoeConfig::pelican(d, 2000)),
             rope_extrapolation: [1.0, 3.0, 3.0],
             timestep_scale: 1.0,
         }
@@ -163,16 +171,7 @@ impl DitConfig {
                 num_blocks: 4,
                 ffn_hidden: d,
             }),
-            moe: Some(MoeConfig {
-                num_shared: 1,
-                num_routed: 8,
-                top_k: 2,
-                expert_hidden: d,
-                route_scale: 2.5,
-                bias_update_rate: 1e-3,
-                aux_loss_weight: 1e-3,
-                routed_ramp_steps: 200,
-            }),
+            moe: Some(MoeConfig::pelican(d, 200)),
             rope_extrapolation: [1.0, 3.0, 3.0],
             timestep_scale: 1000.0,
         }
