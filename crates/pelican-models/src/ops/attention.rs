@@ -21,6 +21,6 @@ pub fn attention(q: &Tensor, k: &Tensor, v: &Tensor, mask: Option<&Tensor>) -> R
         Some(m) => scores.broadcast_add(m)?,
         None => scores,
     };
-    let probs = candle_nn::ops::softmax(&scores, D::Minus1)?;
+    let probs = super::fused::softmax_last_dim(&scores)?;
     probs.matmul(&v.contiguous()?)
 }

@@ -1,10 +1,11 @@
-//! Fused elementwise kernels with analytic backward passes.
+//! Fused row kernels with analytic backward passes (GELU, last-dim softmax, LayerNorm
+//! without affine).
 //!
 //! candle's `gelu_erf` backward is a chain of about eight elementwise kernels (and uses a
 //! truncated constant for `1/sqrt(2 pi)`); elementwise backward is the dominant CPU cost of DiT
 //! training (notes Sec. 7). These `CustomOp1`s compute the value and the derivative in one pass.
 
-use candle_core::{CpuStorage, CustomOp1, DType, Layout, Result, Shape, Tensor};
+use candle_core::{CpuStorage, CustomOp1, CustomOp2, DType, Layout, Result, Shape, Tensor};
 
 const INV_SQRT_2: f32 = std::f32::consts::FRAC_1_SQRT_2;
 /// 1 / sqrt(2 pi), to f32 precision.
@@ -76,6 +77,199 @@ pub fn gelu(x: &Tensor) -> Result<Tensor> {
     }
 }
 
+fn contiguous_pair<'a>(
+    s1: &'a CpuStorage,
+    l1: &Layout,
+    s2: &'a CpuStorage,
+    l2: &Layout,
+    op: &str,
+) -> Result<(&'a [f32], &'a [f32])> {
+    let a = contiguous_f32(s1, l1, op)?;
+    let b = contiguous_f32(s2, l2, op)?;
+    if a.len() != b.len() {
+        candle_core::bail!("{op}: operands differ in size");
+    }
+    Ok((a, b))
+}
+
+fn last_dim(layout: &Layout) -> usize {
+    layout.shape().dims().last().copied().unwrap_or(1).max(1)
+}
+
+/// Softmax over the last dimension; backward `dx = y (g - sum(g y))`.
+#[derive(Debug, Clone, Copy)]
+struct SoftmaxLast;
+
+/// Backward kernel of [`SoftmaxLast`]: `(y, g) -> y (g - sum(g y))` per row.
+#[derive(Debug, Clone, Copy)]
+struct SoftmaxLastGrad;
+
+impl CustomOp1 for SoftmaxLast {
+    fn name(&self) -> &'static str {
+        "fused-softmax-last"
+    }
+
+    fn cpu_fwd(&self, storage: &CpuStorage, layout: &Layout) -> Result<(CpuStorage, Shape)> {
+        let x = contiguous_f32(storage, layout, self.name())?;
+        let n = last_dim(layout);
+        let mut y = vec![0f32; x.len()];
+        for (row, out) in x.chunks_exact(n).zip(y.chunks_exact_mut(n)) {
+            let max = row.iter().copied().fold(f32::NEG_INFINITY, f32::max);
+            let mut sum = 0f32;
+            for (o, &v) in out.iter_mut().zip(row) {
+                *o = (v - max).exp();
+                sum += *o;
+            }
+            let inv = 1.0 / sum;
+            out.iter_mut().for_each(|o| *o *= inv);
+        }
+        Ok((CpuStorage::F32(y), layout.shape().clone()))
+    }
+
+    fn bwd(&self, _arg: &Tensor, res: &Tensor, grad_res: &Tensor) -> Result<Option<Tensor>> {
+        Ok(Some(res.contiguous()?.apply_op2_no_bwd(
+            &grad_res.contiguous()?,
+            &SoftmaxLastGrad,
+        )?))
+    }
+}
+
+impl CustomOp2 for SoftmaxLastGrad {
+    fn name(&self) -> &'static str {
+        "fused-softmax-last-grad"
+    }
+
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+    ) -> Result<(CpuStorage, Shape)> {
+        let (y, g) = contiguous_pair(s1, l1, s2, l2, self.name())?;
+        let n = last_dim(l1);
+        let mut dx = vec![0f32; y.len()];
+        for ((yr, gr), out) in y
+            .chunks_exact(n)
+            .zip(g.chunks_exact(n))
+            .zip(dx.chunks_exact_mut(n))
+        {
+            let dot: f32 = yr.iter().zip(gr).map(|(a, b)| a * b).sum();
+            for ((o, &a), &b) in out.iter_mut().zip(yr).zip(gr) {
+                *o = a * (b - dot);
+            }
+        }
+        Ok((CpuStorage::F32(dx), l1.shape().clone()))
+    }
+}
+
+/// LayerNorm over the last dimension without affine; backward
+/// `dx = (g - mean(g) - x_hat mean(g x_hat)) / sigma`.
+#[derive(Debug, Clone, Copy)]
+struct LayerNormNoAffine {
+    eps: f32,
+}
+
+/// Backward kernel of [`LayerNormNoAffine`]: `(x, g) -> dx`.
+#[derive(Debug, Clone, Copy)]
+struct LayerNormNoAffineGrad {
+    eps: f32,
+}
+
+fn row_stats(row: &[f32], eps: f32) -> (f32, f32) {
+    let n = row.len() as f32;
+    let mean = row.iter().sum::<f32>() / n;
+    let var = row.iter().map(|v| (v - mean) * (v - mean)).sum::<f32>() / n;
+    (mean, 1.0 / (var + eps).sqrt())
+}
+
+impl CustomOp1 for LayerNormNoAffine {
+    fn name(&self) -> &'static str {
+        "fused-layer-norm-no-affine"
+    }
+
+    fn cpu_fwd(&self, storage: &CpuStorage, layout: &Layout) -> Result<(CpuStorage, Shape)> {
+        let x = contiguous_f32(storage, layout, self.name())?;
+        let n = last_dim(layout);
+        let mut y = vec![0f32; x.len()];
+        for (row, out) in x.chunks_exact(n).zip(y.chunks_exact_mut(n)) {
+            let (mean, inv) = row_stats(row, self.eps);
+            for (o, &v) in out.iter_mut().zip(row) {
+                *o = (v - mean) * inv;
+            }
+        }
+        Ok((CpuStorage::F32(y), layout.shape().clone()))
+    }
+
+    fn bwd(&self, arg: &Tensor, _res: &Tensor, grad_res: &Tensor) -> Result<Option<Tensor>> {
+        let op = LayerNormNoAffineGrad { eps: self.eps };
+        Ok(Some(
+            arg.contiguous()?
+                .apply_op2_no_bwd(&grad_res.contiguous()?, &op)?,
+        ))
+    }
+}
+
+impl CustomOp2 for LayerNormNoAffineGrad {
+    fn name(&self) -> &'static str {
+        "fused-layer-norm-no-affine-grad"
+    }
+
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+    ) -> Result<(CpuStorage, Shape)> {
+        let (x, g) = contiguous_pair(s1, l1, s2, l2, self.name())?;
+        let n = last_dim(l1);
+        let nf = n as f32;
+        let mut dx = vec![0f32; x.len()];
+        for ((xr, gr), out) in x
+            .chunks_exact(n)
+            .zip(g.chunks_exact(n))
+            .zip(dx.chunks_exact_mut(n))
+        {
+            let (mean, inv) = row_stats(xr, self.eps);
+            let g_mean = gr.iter().sum::<f32>() / nf;
+            let gx_mean = xr
+                .iter()
+                .zip(gr)
+                .map(|(&v, &b)| (v - mean) * inv * b)
+                .sum::<f32>()
+                / nf;
+            for ((o, &v), &b) in out.iter_mut().zip(xr).zip(gr) {
+                *o = (b - g_mean - (v - mean) * inv * gx_mean) * inv;
+            }
+        }
+        Ok((CpuStorage::F32(dx), l1.shape().clone()))
+    }
+}
+
+fn fused_ok(x: &Tensor) -> bool {
+    x.dtype() == DType::F32 && x.device().is_cpu()
+}
+
+/// Softmax over the last dimension (fused on CPU f32, candle's composite otherwise).
+pub fn softmax_last_dim(x: &Tensor) -> Result<Tensor> {
+    if fused_ok(x) {
+        x.contiguous()?.apply_op1(SoftmaxLast)
+    } else {
+        candle_nn::ops::softmax(x, candle_core::D::Minus1)
+    }
+}
+
+/// LayerNorm without affine over the last dimension (fused on CPU f32).
+pub fn layer_norm_no_affine(x: &Tensor, eps: f64) -> Result<Tensor> {
+    if fused_ok(x) {
+        x.contiguous()?
+            .apply_op1(LayerNormNoAffine { eps: eps as f32 })
+    } else {
+        super::norm::layer_norm_no_affine(x, eps)
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -98,5 +292,53 @@ mod tests {
         // candle's composite uses 0.398942 for 1/sqrt(2 pi): agreement to ~1e-6 relative.
         assert!(dg < 1e-5, "gradient mismatch {dg}");
         Ok(())
+    }
+
+    fn check_against_composite(
+        fused: impl Fn(&Tensor) -> Result<Tensor>,
+        composite: impl Fn(&Tensor) -> Result<Tensor>,
+    ) -> Result<()> {
+        let dev = Device::Cpu;
+        let data: Vec<f32> = (0..6 * 37)
+            .map(|i| ((i * 7919) % 101) as f32 / 17.0 - 3.0)
+            .collect();
+        let x = Var::from_vec(data, (2, 3, 37), &dev)?;
+        let w = Tensor::arange(0f32, (6 * 37) as f32, &dev)?
+            .reshape((2, 3, 37))?
+            .sin()?;
+        let a = fused(x.as_tensor())?;
+        let b = composite(x.as_tensor())?;
+        let dv = (&a - &b)?
+            .abs()?
+            .flatten_all()?
+            .max(0)?
+            .to_scalar::<f32>()?;
+        assert!(dv < 1e-5, "value mismatch {dv}");
+        let ga = (a * &w)?.sum_all()?.backward()?;
+        let gb = (b * &w)?.sum_all()?.backward()?;
+        let ga = ga.get(x.as_tensor()).expect("fused grad");
+        let gb = gb.get(x.as_tensor()).expect("composite grad");
+        let dg = (ga - gb)?
+            .abs()?
+            .flatten_all()?
+            .max(0)?
+            .to_scalar::<f32>()?;
+        assert!(dg < 1e-4, "gradient mismatch {dg}");
+        Ok(())
+    }
+
+    #[test]
+    fn fused_softmax_matches_composite_in_value_and_gradient() -> Result<()> {
+        check_against_composite(softmax_last_dim, |x| {
+            candle_nn::ops::softmax(x, candle_core::D::Minus1)
+        })
+    }
+
+    #[test]
+    fn fused_layer_norm_matches_composite_in_value_and_gradient() -> Result<()> {
+        check_against_composite(
+            |x| layer_norm_no_affine(x, 1e-6),
+            |x| super::super::norm::layer_norm_no_affine(x, 1e-6),
+        )
     }
 }

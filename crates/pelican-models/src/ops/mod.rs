@@ -8,8 +8,8 @@
 //! Module map:
 //! - `norm`: LayerNorm without affine, RMSNorm with a learned scale (composite, differentiable).
 //! - `attention`: composite scaled dot-product attention with an additive mask.
-//! - `fused`: `CustomOp1` GELU (erf) with an analytic backward; one pass instead of candle's
-//!   chain of elementwise kernels.
+//! - `fused`: `CustomOp` GELU (erf), last-dim softmax and LayerNorm without affine, each with
+//!   an analytic backward kernel; one pass instead of candle's chain of elementwise kernels.
 //! - `conv3d`: causal 3-D convolution as a sum of per-temporal-tap 2-D convolutions (candle has
 //!   no conv3d).
 //! - `linear`: a bias-optional linear layer for tensors of any rank.
@@ -21,6 +21,6 @@ pub mod linear;
 pub mod norm;
 
 pub use attention::{NEG_INF, attention};
-pub use fused::gelu;
+pub use fused::{gelu, layer_norm_no_affine, softmax_last_dim};
 pub use linear::Linear;
-pub use norm::{layer_norm_no_affine, rms_norm};
+pub use norm::rms_norm;
