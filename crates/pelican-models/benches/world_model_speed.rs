@@ -22,11 +22,17 @@ use pelican_models::world_model::{DitConfig, Params, TextInput, WorldModel};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
-const REPEATS: usize = 3;
+/// Repeats per measurement; the fastest is reported, the best estimate of the uncontended time
+/// on a shared machine (the median is printed alongside).
+const REPEATS: usize = 5;
 
 fn median(mut v: Vec<f64>) -> f64 {
     v.sort_by(f64::total_cmp);
     v[v.len() / 2]
+}
+
+fn fastest(v: &[f64]) -> f64 {
+    v.iter().copied().fold(f64::INFINITY, f64::min)
 }
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
@@ -96,35 +102,41 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         tc.push(t);
         pc = p;
     }
-    let (b, cz) = (median(tb), median(tc));
+    let (b, cz) = (fastest(&tb), fastest(&tc));
     println!(
-        "clip: {t_lat} latent frames x {h}x{w} tokens (17 RGB frames at 64x64), median of {REPEATS}"
+        "clip: {t_lat} latent frames x {h}x{w} tokens (17 RGB frames at 64x64); fastest of {REPEATS} (median)"
     );
     println!(
-        "35-step bidirectional: {:.3} s ({pb} passes over {} tokens)",
+        "35-step bidirectional: {:.3} s ({:.3}) ({pb} passes over {} tokens)",
         b,
+        median(tb.clone()),
         t_lat * h * w
     );
     println!(
-        "4-step causal + KV cache: {:.3} s ({pc} passes over {} tokens each)",
+        "4-step causal + KV cache: {:.3} s ({:.3}) ({pc} passes over {} tokens each)",
         cz,
+        median(tc.clone()),
         h * w
     );
-    println!("speed-up: {:.2}x (report: 5.67x; target >= 8x)", b / cz);
+    println!(
+        "speed-up: {:.2}x fastest, {:.2}x median (report: 5.67x; target >= 8x)",
+        b / cz,
+        median(tb) / median(tc)
+    );
     println!("candidates (causal 4-step, shared first-frame prefill, one batch):");
     let mut base = 0.0;
     for m in [1usize, 2, 4, 8, 10] {
-        let t = median(
-            (0..REPEATS)
-                .map(|_| run(causal.clone(), m).map(|x| x.0))
-                .collect::<Result<Vec<_>, _>>()?,
-        );
+        let times = (0..REPEATS)
+            .map(|_| run(causal.clone(), m).map(|x| x.0))
+            .collect::<Result<Vec<_>, _>>()?;
+        let t = fastest(&times);
         if m == 1 {
             base = t;
         }
         println!(
-            "  M = {m:2}: {:.3} s total, {:.3} s per candidate, {:.2}x the M = 1 time",
+            "  M = {m:2}: {:.3} s total ({:.3} median), {:.3} s per candidate, {:.2}x the M = 1 time",
             t,
+            median(times),
             t / m as f64,
             t / base
         );
@@ -180,7 +192,12 @@ fn train_steps(
             trainer.train_step(&data)?;
             times.push(start.elapsed().as_secs_f64());
         }
-        println!("  {:16}: {:.2} s per step", stage.name(), median(times));
+        println!(
+            "  {:16}: {:.2} s per step ({:.2} median)",
+            stage.name(),
+            fastest(&times),
+            median(times.clone())
+        );
         let _ = std::fs::remove_dir_all(&dir);
     }
     Ok(())

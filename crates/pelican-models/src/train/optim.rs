@@ -128,7 +128,9 @@ impl AdamW {
             let Some(g) = grads.get(s.var.as_tensor()) else {
                 continue;
             };
-            let g = g.affine(clip, 0.0)?;
+            // Detach: the gradient's own op graph references the forward pass; keeping it in
+            // the moments would retain every step's activations.
+            let g = g.detach().affine(clip, 0.0)?;
             s.m = ((s.m.affine(b1, 0.0))? + g.affine(1.0 - b1, 0.0)?)?;
             s.v = ((s.v.affine(b2, 0.0))? + g.sqr()?.affine(1.0 - b2, 0.0)?)?;
             let m_hat = s.m.affine(1.0 / bc1, 0.0)?;

@@ -298,7 +298,7 @@ pub fn generate_streaming(
                     check(passes)?;
                     let v = cached_pass(model, cache, &x, frame, s, false, text, actions, false)?;
                     passes += 1;
-                    x0 = (&x - v.affine(s, 0.0)?)?;
+                    x0 = (&x - v.affine(s, 0.0)?)?.detach();
                     if let Some(&next) = sigmas.get(i + 1) {
                         let eps = noise(frame, i + 1)?;
                         x = (x0.affine(1.0 - next, 0.0)? + eps.affine(next, 0.0)?)?;
@@ -315,7 +315,7 @@ pub fn generate_streaming(
                     let v =
                         cached_pass(model, cache, &x, frame, w[0], false, text, actions, false)?;
                     passes += 1;
-                    x = (x + v.affine(w[1] - w[0], 0.0)?)?;
+                    x = (x + v.affine(w[1] - w[0], 0.0)?)?.detach();
                 }
                 x
             }

@@ -126,7 +126,8 @@ pub fn euler_integrate(
     for (i, w) in sigmas.windows(2).enumerate() {
         check(i)?;
         let v = velocity(&x, w[0])?;
-        x = (x + v.affine(w[1] - w[0], 0.0)?)?;
+        // Sampling needs no graph: detaching frees each pass's activations at once.
+        x = (x + v.affine(w[1] - w[0], 0.0)?)?.detach();
     }
     Ok(x)
 }
