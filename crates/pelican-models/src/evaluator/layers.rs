@@ -115,12 +115,19 @@ impl Linear {
     }
 }
 
-/// `a @ b` for 2-D tensors: OpenBLAS for f32 on the CPU when the `openblas` feature is on,
-/// candle's GEMM otherwise.
+/// `a @ b` for 2-D tensors. With the `openblas` feature, CPU GEMMs run in OpenBLAS' f32 SGEMM:
+/// f32 directly, bf16 / f16 widened to f32 and the product rounded back (what candle's own
+/// reduced-precision CPU GEMM does internally, only faster). Otherwise candle's GEMM.
 pub fn gemm(a: &Tensor, b: &Tensor) -> candle_core::Result<Tensor> {
     #[cfg(feature = "openblas")]
-    if a.dtype() == DType::F32 && a.device().is_cpu() {
-        return super::blas::matmul(a, b);
+    if a.device().is_cpu() {
+        if a.dtype() == DType::F32 {
+            return super::blas::matmul(a, b);
+        }
+        if matches!(a.dtype(), DType::BF16 | DType::F16) {
+            let y = super::blas::matmul(&a.to_dtype(DType::F32)?, &b.to_dtype(DType::F32)?)?;
+            return y.to_dtype(a.dtype());
+        }
     }
     a.matmul(b)
 }
