@@ -79,6 +79,10 @@ fn rollouts_are_deterministic_per_seed_and_independent_of_batching() {
         vec![0, 1, 2, 3]
     );
     assert_eq!(a[0].latents.dims(), &[4, 3, 4, 4]);
+    assert!(
+        !a[0].latents.track_op(),
+        "rollouts must not keep the autograd graph alive"
+    );
     assert_eq!(
         max_abs_diff(&a[2].latents.narrow(1, 0, 1).unwrap(), &first),
         0.0,

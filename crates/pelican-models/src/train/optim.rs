@@ -181,3 +181,37 @@ impl AdamW {
         Ok(())
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use candle_core::Device;
+
+    #[test]
+    fn adamw_follows_the_reference_update_and_keeps_no_graph() -> Result<()> {
+        let var = Var::from_vec(vec![1.0f32, -2.0], 2, &Device::Cpu)?;
+        let cfg = AdamWConfig {
+            lr: 0.1,
+            weight_decay: 0.5,
+            warmup_steps: 0,
+            max_grad_norm: 0.0,
+            ..Default::default()
+        };
+        let mut opt = AdamW::new(vec![("w".to_string(), var.clone())], cfg)?;
+        // loss = sum(w^2): g = 2w; first Adam step moves each weight by lr * sign(g) after decay.
+        let grads = var.as_tensor().sqr()?.sum_all()?.backward()?;
+        opt.step(&grads)?;
+        let w = var.as_tensor().to_vec1::<f32>()?;
+        let want = [1.0 * (1.0 - 0.05) - 0.1, -2.0 * (1.0 - 0.05) + 0.1];
+        for (a, b) in w.iter().zip(want) {
+            assert!((a - b).abs() < 1e-5, "{w:?} vs {want:?}");
+        }
+        for (_, s) in &opt.slots {
+            assert!(
+                !s.m.track_op() && !s.v.track_op(),
+                "moments must not hold the forward graph"
+            );
+        }
+        Ok(())
+    }
+}
