@@ -9,6 +9,9 @@
 //!
 //! Run: `cargo bench -p pelican-models --no-default-features --features world-model --bench
 //! world_model_speed`.
+//! On a machine shared with other jobs, prefix `RAYON_NUM_THREADS=1`: multi-threaded GEMMs stall
+//! when their worker threads are descheduled (measured 3x slower training steps and superlinear
+//! batch scaling with the default two threads on the shared 2-core machine).
 
 use std::time::Instant;
 
