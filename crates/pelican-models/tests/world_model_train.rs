@@ -231,3 +231,53 @@ fn bad_training_config_is_rejected_with_the_field_named() {
         "{err}"
     );
 }
+
+#[test]
+fn teacher_forcing_and_ode_distillation_each_reduce_their_own_loss() {
+    let data = dataset(4, 4);
+    let root = tempfile::tempdir().unwrap();
+    let dev = Device::Cpu;
+    let fm = root.path().join("fm");
+    let mut t = Trainer::new(
+        &DitConfig::tiny(),
+        cfg(Stage::FlowMatching, 15),
+        &fm,
+        None,
+        &dev,
+    )
+    .unwrap();
+    t.run(&data, &mut |_| true).unwrap();
+    for (name, stage, steps) in [
+        ("tf", Stage::TeacherForcing, 25),
+        (
+            "ode",
+            Stage::OdeDistillation {
+                pairs: 4,
+                teacher_substeps: 2,
+            },
+            25,
+        ),
+    ] {
+        let dir = root.path().join(name);
+        let init = if name == "tf" {
+            fm.clone()
+        } else {
+            root.path().join("tf")
+        };
+        let mut t = Trainer::new(
+            &DitConfig::tiny(),
+            cfg(stage, steps),
+            &dir,
+            Some(&init),
+            &dev,
+        )
+        .unwrap();
+        let before = t.validation_loss(&data, 7).unwrap();
+        t.run(&data, &mut |_| true).unwrap();
+        let after = t.validation_loss(&data, 7).unwrap();
+        assert!(
+            after < 0.9 * before,
+            "{name}: validation loss {before:.4} -> {after:.4}"
+        );
+    }
+}
