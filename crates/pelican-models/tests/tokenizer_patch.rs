@@ -49,6 +49,7 @@ fn patch_tokenizer_has_the_wan_shapes_and_round_trips() {
     let back = tok.decode(&z).expect("decode");
     assert_eq!(back.dims(), video.dims());
     let p = psnr(&back, &video);
+    println!("patch tokenizer round trip: {p:.1} dB PSNR (16 channels)");
     assert!(p > 25.0, "16-channel PCA round trip PSNR {p:.1} dB");
     // Fewer channels reconstruct worse: the components carry the signal.
     let small = PatchTokenizer::fit(

@@ -32,9 +32,11 @@ fn wan_vae_matches_diffusers_on_a_tiny_random_config() {
         .expect("io");
     let mu = vae.encode_mean(&io["video"]).expect("encode");
     let e = max_abs(&mu, &io["mu"]);
+    println!("encoder mean: max abs error {e:.2e} vs diffusers");
     assert!(e <= 1e-4, "encoder mean differs from diffusers by {e}");
     let dec = vae.decode_raw(&io["z"]).expect("decode");
     let e = max_abs(&dec, &io["decoded"]);
+    println!("decoder: max abs error {e:.2e} vs diffusers");
     assert!(e <= 1e-4, "decoder differs from diffusers by {e}");
     // The normalised tokenizer interface inverts its own normalisation.
     let z = vae.encode(&io["video"]).expect("encode");
