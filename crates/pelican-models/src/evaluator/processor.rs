@@ -265,6 +265,9 @@ pub fn timestamp_text(t: f64) -> String {
 /// Per-temporal-patch timestamps: `index / fps`, indices padded with the last one to a multiple
 /// of `temporal`, then the mean of the first and last of each group.
 pub fn timestamps(indices: &[usize], fps: f64, temporal: usize) -> Vec<f64> {
+    if temporal == 0 {
+        return Vec::new();
+    }
     let mut idx = indices.to_vec();
     if let Some(&last) = idx.last() {
         while !idx.len().is_multiple_of(temporal) {
@@ -590,6 +593,7 @@ mod tests {
         // _calculate_timestamps([0, 2, 4, 6], 2.0, 2) -> [0.5, 2.5]; odd count repeats the last.
         assert_eq!(timestamps(&[0, 2, 4, 6], 2.0, 2), vec![0.5, 2.5]);
         assert_eq!(timestamps(&[0, 3, 6], 2.0, 2), vec![0.75, 3.0]);
+        assert!(timestamps(&[0, 1], 2.0, 0).is_empty());
         // Python: f"{0.25:.1f}" = "0.2", f"{0.75:.1f}" = "0.8", f"{2.5:.1f}" = "2.5"
         assert_eq!(timestamp_text(0.25), "<0.2 seconds>");
         assert_eq!(timestamp_text(0.75), "<0.8 seconds>");

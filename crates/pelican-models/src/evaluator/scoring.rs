@@ -272,7 +272,9 @@ impl Evaluator {
         } else {
             0
         };
-        let (hidden, offset) = if prefix > 0 && prefix < max_len {
+        let shortest = lens.iter().copied().min().unwrap_or(0);
+        // every row's last prompt token must lie after the shared prefix
+        let (hidden, offset) = if prefix > 0 && prefix < shortest {
             (self.model.forward_with_prefix(&inputs, prefix)?, prefix)
         } else {
             (self.model.forward(&inputs)?, 0)
