@@ -161,3 +161,10 @@ fn scores_follow_heads_and_overrides() {
         .is_err()
     );
 }
+
+#[test]
+fn evaluator_can_move_to_a_backend_thread() {
+    fn send_sync<T: Send + Sync>() {}
+    send_sync::<Evaluator>();
+    send_sync::<pelican_models::evaluator::EvaluatorError>();
+}
