@@ -3,7 +3,7 @@
 
 use std::net::SocketAddr;
 
-use pelican_server::ServerConfig;
+use pelican_server::{Backends, ServerConfig};
 use tokio::sync::oneshot;
 use tokio::task::JoinHandle;
 use tonic::transport::Channel;
@@ -17,16 +17,26 @@ pub struct TestServer {
 }
 
 impl TestServer {
-    /// Starts a server with `config` on 127.0.0.1:0.
+    /// Starts a server with `config` and no model backends on 127.0.0.1:0.
     pub async fn start(config: ServerConfig) -> Self {
+        Self::start_with(config, Backends::default()).await
+    }
+
+    /// Starts a server with `config` and `backends` on 127.0.0.1:0.
+    pub async fn start_with(config: ServerConfig, backends: Backends) -> Self {
         let listener = tokio::net::TcpListener::bind("127.0.0.1:0")
             .await
             .expect("bind an ephemeral loopback port");
         let addr = listener.local_addr().expect("local address");
         let (stop, stopped) = oneshot::channel::<()>();
-        let task = tokio::spawn(pelican_server::serve(config, listener, async move {
-            let _ = stopped.await;
-        }));
+        let task = tokio::spawn(pelican_server::serve(
+            config,
+            backends,
+            listener,
+            async move {
+                let _ = stopped.await;
+            },
+        ));
         Self {
             addr,
             stop: Some(stop),

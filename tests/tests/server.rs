@@ -322,16 +322,6 @@ async fn rpcs_without_backend_answer_unimplemented_naming_the_component() {
         "{}",
         status.message()
     );
-    let status = v1::evaluator_client::EvaluatorClient::new(channel.clone())
-        .score_rollouts(v1::ScoreRolloutsRequest::default())
-        .await
-        .unwrap_err();
-    assert_eq!(status.code(), Code::Unimplemented);
-    assert!(
-        status.message().contains("evaluator"),
-        "{}",
-        status.message()
-    );
     let status = v1::rollouts_client::RolloutsClient::new(channel.clone())
         .generate_rollouts(v1::GenerateRolloutsRequest::default())
         .await

@@ -32,10 +32,11 @@ CHUNKS = [np.zeros((5, 28)), np.full((5, 28), 0.01)]
 def test_health_reports_loaded_components(client):
     statuses = client.health()
     assert statuses[""] == ServingStatus.SERVING
-    assert statuses["pelican.v1.Evaluation"] == ServingStatus.SERVING
+    # The server loads the project's robot registry by default; no model backends are given.
+    serving = {"pelican.v1.Evaluation", "pelican.v1.Embodiments"}
     for service in SERVICES:
-        if service != "pelican.v1.Evaluation":
-            assert statuses[service] == ServingStatus.NOT_SERVING, service
+        expected = ServingStatus.SERVING if service in serving else ServingStatus.NOT_SERVING
+        assert statuses[service] == expected, service
     assert client.health(["pelican.v1.NoSuchService"]) == {
         "pelican.v1.NoSuchService": ServingStatus.SERVICE_UNKNOWN
     }
@@ -44,13 +45,6 @@ def test_health_reports_loaded_components(client):
 @pytest.mark.parametrize(
     "call, method, component",
     [
-        (
-            lambda c: c.score_rollouts(
-                [np.zeros((4, 8, 8, 3), np.uint8)], "stack the cube", Checklist(["cube on cube"])
-            ),
-            "pelican.v1.Evaluator/ScoreRollouts",
-            "evaluator backend",
-        ),
         (
             lambda c: c.select_action(
                 OBSERVATION, "stack the cube", "franka_panda", CAMERA, CHUNKS
@@ -65,7 +59,6 @@ def test_health_reports_loaded_components(client):
             "pelican.v1.Rollouts/GenerateRollouts",
             "world model backend",
         ),
-        (lambda c: c.list_robots(), "pelican.v1.Embodiments/ListRobots", "embodiment"),
         (
             lambda c: c.start_evaluation(suite_name="demo"),
             "pelican.v1.Evaluation/StartEvaluation",
@@ -85,6 +78,28 @@ def test_unimplemented_names_the_component(client, call, method, component):
     assert caught.value.method == method
     assert component in caught.value.message, caught.value.message
     assert component in str(caught.value)
+
+
+def test_robot_registry_is_served(client):
+    robots = {r.name: r for r in client.list_robots()}
+    assert {"franka_panda", "ur5e", "kuka_iiwa14", "sawyer", "piper_bimanual"} <= set(robots)
+    assert len(robots["piper_bimanual"].sides) == 2
+    panda = client.describe_robot("franka_panda")
+    assert len(panda.unified_slot_mask) == 28
+    assert [i for i, used in enumerate(panda.unified_slot_mask) if used] == list(range(8))
+    assert panda.joints[3].name == "panda_joint4"
+
+
+def test_score_rollouts_without_evaluator_is_unavailable(client):
+    # The evaluator backend exists but this server was started without `--evaluator DIR`.
+    with pytest.raises(Unavailable) as caught:
+        client.score_rollouts(
+            [np.zeros((4, 8, 8, 3), np.uint8)], "stack the cube", Checklist(["cube on cube"])
+        )
+    assert caught.value.code == grpc.StatusCode.UNAVAILABLE
+    assert caught.value.method == "pelican.v1.Evaluator/ScoreRollouts"
+    assert "evaluator backend is not loaded" in caught.value.message
+    assert "--evaluator" in caught.value.message
 
 
 def test_deadline_exceeded(client):

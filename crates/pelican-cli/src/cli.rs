@@ -24,6 +24,68 @@ pub enum Command {
     Rank(RankArgs),
     /// Calibration of success scores against binary labels.
     Calibrate(CalibrateArgs),
+    /// Forward kinematics of a URDF: every link pose in the URDF root frame.
+    Fk(FkArgs),
+    /// Pinhole (+ Brown-Conrady) projection of 3-D points into a camera.
+    Project(ProjectArgs),
+    /// Render the skeleton action video of a trajectory to PNG frames and a GIF.
+    Render(RenderArgs),
+    /// Run the Qwen3-VL evaluator directly.
+    #[command(subcommand)]
+    Evaluator(EvaluatorCommand),
+}
+
+#[derive(Debug, Subcommand)]
+pub enum EvaluatorCommand {
+    /// Final hidden states and logits for transformers-named inputs (parity checks).
+    Forward(EvaluatorForwardArgs),
+    /// q, p, a, u and the success decision for one video given as a folder of frames.
+    Score(EvaluatorScoreArgs),
+}
+
+#[derive(Debug, clap::Args)]
+pub struct EvaluatorForwardArgs {
+    /// Hugging Face Qwen3-VL folder.
+    #[arg(long)]
+    pub model: PathBuf,
+    /// PEFT LoRA adapter folder, merged before the forward pass.
+    #[arg(long)]
+    pub adapter: Option<PathBuf>,
+    /// safetensors with `input_ids` (i64 [1,S]) and optional `pixel_values` + `image_grid_thw`,
+    /// `pixel_values_videos` + `video_grid_thw`.
+    #[arg(long)]
+    pub inputs: PathBuf,
+    /// Output safetensors: `hidden` f32 [1,S,D] and `logits` f32 [1,S,V].
+    #[arg(long)]
+    pub out: PathBuf,
+}
+
+#[derive(Debug, clap::Args)]
+pub struct EvaluatorScoreArgs {
+    /// Hugging Face Qwen3-VL folder.
+    #[arg(long)]
+    pub model: PathBuf,
+    /// PEFT LoRA adapter folder.
+    #[arg(long)]
+    pub adapter: Option<PathBuf>,
+    /// Folder with `heads.safetensors` + `heads.json` (default: adapter, else model folder).
+    #[arg(long)]
+    pub heads: Option<PathBuf>,
+    /// Folder of PNG/JPEG frames, in file-name order.
+    #[arg(long)]
+    pub frames: PathBuf,
+    /// Task instruction.
+    #[arg(long)]
+    pub instruction: String,
+    /// JSON checklist: {"success_criteria":[..],"failure_modes":[..]}.
+    #[arg(long)]
+    pub checklist: Option<PathBuf>,
+    /// Progress weight of the utility (default: evaluator config).
+    #[arg(long)]
+    pub lambda: Option<f64>,
+    /// Success threshold on q (default: evaluator config).
+    #[arg(long)]
+    pub tau_succ: Option<f64>,
 }
 
 #[derive(Debug, clap::Args)]
@@ -40,6 +102,27 @@ pub struct ServeArgs {
     /// Log format on stderr.
     #[arg(long, value_enum, default_value_t = LogFormat::Text)]
     pub log_format: LogFormat,
+    /// Evaluator checkpoint: a Hugging Face Qwen3-VL folder (with `heads.*` unless given
+    /// elsewhere, and an optional `evaluator.json`).
+    #[arg(long)]
+    pub evaluator: Option<PathBuf>,
+    /// PEFT LoRA adapter folder merged into the evaluator at load time.
+    #[arg(long, requires = "evaluator")]
+    pub evaluator_adapter: Option<PathBuf>,
+    /// Folder with `heads.safetensors` + `heads.json` (default: the adapter folder, else the
+    /// model folder).
+    #[arg(long, requires = "evaluator")]
+    pub evaluator_heads: Option<PathBuf>,
+    /// Most ScoreRollouts requests admitted at once; more get RESOURCE_EXHAUSTED.
+    #[arg(long, default_value_t = 32)]
+    pub evaluator_queue: usize,
+    /// Most videos per evaluator forward batch.
+    #[arg(long, default_value_t = 8)]
+    pub evaluator_batch: usize,
+    /// Robot registry folder (one sub-folder per robot with `robot.toml` and its URDF).
+    /// Default: `./robots` when it exists, else the registry of this source tree.
+    #[arg(long, env = "PELICAN_ROBOTS")]
+    pub robots: Option<PathBuf>,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
@@ -93,4 +176,58 @@ pub struct CalibrateArgs {
     pub threshold: f64,
     #[arg(long, value_enum, default_value_t = OutputFormat::Table)]
     pub format: OutputFormat,
+}
+
+#[derive(Debug, clap::Args)]
+pub struct FkArgs {
+    /// URDF file (mesh references are ignored).
+    #[arg(long)]
+    pub urdf: PathBuf,
+    /// JSON object: actuated joint name -> value (rad or m).
+    #[arg(long)]
+    pub joints: PathBuf,
+    /// Clamp values outside the joint limits instead of rejecting them.
+    #[arg(long)]
+    pub clamp: bool,
+    #[arg(long, value_enum, default_value_t = OutputFormat::Json)]
+    pub format: OutputFormat,
+}
+
+#[derive(Debug, clap::Args)]
+pub struct ProjectArgs {
+    /// JSON camera: {"fx","fy","cx","cy","width","height","T_cam":[16 row-major],
+    /// "distortion":[k1,k2,p1,p2,k3]?}.
+    #[arg(long)]
+    pub camera: PathBuf,
+    /// JSON list of [x, y, z] points in the reference frame.
+    #[arg(long)]
+    pub points: PathBuf,
+    #[arg(long, value_enum, default_value_t = OutputFormat::Json)]
+    pub format: OutputFormat,
+}
+
+#[derive(Debug, clap::Args)]
+pub struct RenderArgs {
+    /// Registry name of the robot.
+    #[arg(long)]
+    pub robot: String,
+    /// JSON camera file, or the name of one of the robot's registry cameras.
+    #[arg(long)]
+    pub camera: String,
+    /// JSON list of rows: 28 values (unified layout) or the robot's actuated joint count
+    /// (URDF joint order).
+    #[arg(long)]
+    pub actions: PathBuf,
+    /// Output folder for frame_NNNN.png and action_video.gif.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Robot registry folder (default: ./robots, else this source tree's).
+    #[arg(long, env = "PELICAN_ROBOTS")]
+    pub robots: Option<PathBuf>,
+    /// Frames per second of the GIF.
+    #[arg(long, default_value_t = 10.0)]
+    pub fps: f64,
+    /// Clamp values outside the joint limits instead of rejecting them.
+    #[arg(long)]
+    pub clamp: bool,
 }

@@ -24,6 +24,8 @@ pub enum CliError {
         addr: std::net::SocketAddr,
         source: std::io::Error,
     },
+    #[error("model: {0}")]
+    Model(String),
     #[error("cannot start the async runtime: {0}")]
     Runtime(std::io::Error),
 }

@@ -2,7 +2,7 @@
 //!
 //! Module map:
 //! - [`cli`]: the clap definition of every subcommand and flag.
-//! - [`commands`]: one module per subcommand (`serve`, `rank`, `calibrate`).
+//! - [`commands`]: one module per subcommand (`serve`, `rank`, `calibrate`, `evaluator`).
 //! - [`input`]: readers of the JSON files the subcommands take.
 //! - [`output`]: JSON and table rendering.
 //! - [`error`]: [`error::CliError`] and its exit code.

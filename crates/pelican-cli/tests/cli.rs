@@ -35,8 +35,15 @@ fn rank_json_has_the_documented_keys_and_values() {
         r#"{"policies":[{"name":"a","success_rate":0.25},{"name":"b","success_rate":0.35},
             {"name":"c","success_rate":0.7},{"name":"d","success_rate":0.65},{"name":"e","success_rate":0.95}]}"#,
     );
-    let (code, stdout, stderr) =
-        pelican(&["rank", "--estimate", &e, "--reference", &r, "--format", "json"]);
+    let (code, stdout, stderr) = pelican(&[
+        "rank",
+        "--estimate",
+        &e,
+        "--reference",
+        &r,
+        "--format",
+        "json",
+    ]);
     assert_eq!(code, 0, "{stderr}");
     let v = json(&stdout);
     // scipy.stats on the same vectors.
@@ -55,8 +62,19 @@ fn rank_with_outcomes_adds_intervals_and_undefined_is_null() {
     let r = write(dir.path(), "r.json", "[0.1, 0.5, 0.9]");
     let o = write(dir.path(), "o.json", "[[1,0],[0,1],[1,0]]");
     let (code, stdout, stderr) = pelican(&[
-        "rank", "--estimate", &e, "--reference", &r, "--outcomes", &o, "--format", "json",
-        "--resamples", "300", "--seed", "3",
+        "rank",
+        "--estimate",
+        &e,
+        "--reference",
+        &r,
+        "--outcomes",
+        &o,
+        "--format",
+        "json",
+        "--resamples",
+        "300",
+        "--seed",
+        "3",
     ]);
     assert_eq!(code, 0, "{stderr}");
     let v = json(&stdout);
@@ -72,15 +90,25 @@ fn rank_rejects_bad_input_with_exit_code_2() {
     let r = write(dir.path(), "r.json", "[0.1, 0.5]");
     let (code, _, stderr) = pelican(&["rank", "--estimate", &e, "--reference", &r]);
     assert_eq!(code, 2);
-    assert!(stderr.contains("policies[1].estimated_success_rate"), "{stderr}");
+    assert!(
+        stderr.contains("policies[1].estimated_success_rate"),
+        "{stderr}"
+    );
     let short = write(dir.path(), "short.json", "[0.1]");
     let (code, _, stderr) = pelican(&["rank", "--estimate", &e, "--reference", &short]);
     assert_eq!(code, 2);
     assert!(stderr.contains("has 1 policies"), "{stderr}");
     let o = write(dir.path(), "o.json", "[[1,1],[0,1]]");
     let ok_e = write(dir.path(), "ok.json", "[0.2, 0.5]");
-    let (code, _, stderr) =
-        pelican(&["rank", "--estimate", &ok_e, "--reference", &r, "--outcomes", &o]);
+    let (code, _, stderr) = pelican(&[
+        "rank",
+        "--estimate",
+        &ok_e,
+        "--reference",
+        &r,
+        "--outcomes",
+        &o,
+    ]);
     assert_eq!(code, 2);
     assert!(stderr.contains("averages 1"), "{stderr}");
 }
@@ -90,8 +118,15 @@ fn calibrate_json_matches_scikit_learn() {
     let dir = tempfile::tempdir().unwrap();
     let y = write(dir.path(), "y.json", "[0, 0, 1, 1, 1, 0]");
     let q = write(dir.path(), "q.json", "[0.1, 0.4, 0.35, 0.8, 0.9, 0.6]");
-    let (code, stdout, stderr) =
-        pelican(&["calibrate", "--labels", &y, "--scores", &q, "--format", "json"]);
+    let (code, stdout, stderr) = pelican(&[
+        "calibrate",
+        "--labels",
+        &y,
+        "--scores",
+        &q,
+        "--format",
+        "json",
+    ]);
     assert_eq!(code, 0, "{stderr}");
     let v = json(&stdout);
     // sklearn.metrics.roc_auc_score([0,0,1,1,1,0], [0.1,0.4,0.35,0.8,0.9,0.6]) = 7/9.

@@ -8,10 +8,16 @@
 //! - [`error`]: [`EngineError`], the domain errors the server maps to gRPC status codes.
 //! - [`components`]: the named components whose absence an RPC reports.
 //! - [`backend`]: model backends on dedicated threads behind bounded, batching queues.
+//! - [`embodiment`]: registry queries, trajectory validation and action-video rendering.
+//! - [`evaluator`]: the VLM evaluator job (report Sec. 4.1) on its own thread.
+//! - [`model_version`]: checkpoint identities (SHA-256 over files).
 
 pub mod backend;
 pub mod components;
+pub mod embodiment;
 pub mod error;
+pub mod evaluator;
+pub mod model_version;
 pub mod ranking;
 pub mod validation;
 

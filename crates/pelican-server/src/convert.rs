@@ -148,3 +148,185 @@ fn policy_ranking(p: PolicyRank) -> v1::PolicyRanking {
         estimated_wilson: estimated_wilson.map(interval),
     }
 }
+
+/// Wire checklist -> the evaluator's checklist.
+pub fn checklist(c: v1::Checklist) -> pelican_models::evaluator::Checklist {
+    let v1::Checklist {
+        success_criteria,
+        failure_modes,
+    } = c;
+    pelican_models::evaluator::Checklist {
+        success: success_criteria,
+        failure: failure_modes,
+    }
+}
+
+/// Evaluator score -> wire scores.
+pub fn scores(s: &pelican_models::evaluator::Score) -> v1::Scores {
+    let pelican_models::evaluator::Score { q, p, a, u, z } = *s;
+    v1::Scores {
+        q,
+        p,
+        a,
+        u,
+        success: z,
+    }
+}
+
+pub fn model_version(m: &pelican_engine::model_version::ModelVersion) -> v1::ModelVersion {
+    let pelican_engine::model_version::ModelVersion {
+        component,
+        name,
+        sha256,
+    } = m.clone();
+    v1::ModelVersion {
+        component,
+        name,
+        sha256,
+    }
+}
+
+/// Registry side name ("left" / "right") -> wire side.
+pub fn side(name: &str) -> v1::Side {
+    match name {
+        "left" => v1::Side::Left,
+        "right" => v1::Side::Right,
+        _ => v1::Side::Unspecified,
+    }
+}
+
+/// Wire camera -> a registry name or a full specification (validated by the engine).
+pub fn camera(
+    field: &pelican_engine::validation::FieldPath,
+    camera: v1::Camera,
+) -> Result<pelican_engine::embodiment::CameraInput, pelican_engine::EngineError> {
+    use pelican_engine::embodiment::CameraInput;
+    let v1::Camera {
+        registry_name,
+        intrinsics,
+        t_cam,
+        distortion,
+    } = camera;
+    if !registry_name.is_empty() {
+        if intrinsics.is_some() || !t_cam.is_empty() || !distortion.is_empty() {
+            return Err(field
+                .field("registry_name")
+                .error("names a registry camera, so intrinsics, t_cam and distortion must be empty")
+                .into());
+        }
+        return Ok(CameraInput::Registry(registry_name));
+    }
+    let Some(intrinsics) = intrinsics else {
+        return Err(field
+            .error("needs either `registry_name` or `intrinsics` + `t_cam`")
+            .into());
+    };
+    let v1::CameraIntrinsics {
+        fx,
+        fy,
+        cx,
+        cy,
+        width,
+        height,
+    } = intrinsics;
+    Ok(CameraInput::Spec(pelican_embodiment::CameraSpec {
+        fx,
+        fy,
+        cx,
+        cy,
+        width,
+        height,
+        t_cam,
+        distortion: (!distortion.is_empty()).then_some(distortion),
+    }))
+}
+
+/// Wire trajectory -> the engine's unchecked trajectory.
+pub fn trajectory(t: v1::ActionTrajectory) -> pelican_engine::embodiment::TrajectoryInput {
+    use pelican_engine::embodiment::{Layout, TrajectoryInput};
+    let v1::ActionTrajectory {
+        layout,
+        row_width,
+        values,
+        clamp_to_limits,
+    } = t;
+    let layout = match v1::ActionLayout::try_from(layout) {
+        Ok(v1::ActionLayout::Unified28) => Some(Layout::Unified),
+        Ok(v1::ActionLayout::UrdfJointOrder) => Some(Layout::UrdfJointOrder),
+        Ok(v1::ActionLayout::Unspecified) | Err(_) => None,
+    };
+    TrajectoryInput {
+        layout,
+        row_width: row_width as usize,
+        values,
+        clamp_to_limits,
+    }
+}
+
+/// A registry robot -> its wire description.
+pub fn robot_description(robot: &pelican_embodiment::Robot) -> v1::RobotDescription {
+    let d = robot.describe();
+    let entry = robot.entry();
+    let joints = d
+        .joints
+        .iter()
+        .map(|j| v1::JointDescription {
+            name: j.name.clone(),
+            kind: format!("{:?}", j.kind).to_lowercase(),
+            lower: j.lower.unwrap_or(0.0),
+            upper: j.upper.unwrap_or(0.0),
+            unlimited: j.lower.is_none() && j.upper.is_none(),
+            max_velocity: 0.0,
+            unified_slot: j.slot as u32,
+        })
+        .collect();
+    let grippers = entry
+        .sides
+        .iter()
+        .filter_map(|s| {
+            s.gripper.as_ref().map(|g| v1::GripperRange {
+                side: side(s.side.name()) as i32,
+                closed: g.closed,
+                open: g.open,
+            })
+        })
+        .collect();
+    let default_cameras = robot
+        .cameras()
+        .iter()
+        .map(|(name, camera)| {
+            let spec: pelican_embodiment::CameraSpec = camera.clone().into();
+            v1::NamedCamera {
+                name: name.clone(),
+                camera: Some(v1::Camera {
+                    registry_name: String::new(),
+                    intrinsics: Some(v1::CameraIntrinsics {
+                        fx: spec.fx,
+                        fy: spec.fy,
+                        cx: spec.cx,
+                        cy: spec.cy,
+                        width: spec.width,
+                        height: spec.height,
+                    }),
+                    t_cam: spec.t_cam,
+                    distortion: spec.distortion.unwrap_or_default(),
+                }),
+            }
+        })
+        .collect();
+    v1::RobotDescription {
+        name: d.name,
+        description: d.description,
+        sides: d.sides.iter().map(|s| side(s) as i32).collect(),
+        joints,
+        unified_slot_mask: d.slot_mask,
+        grippers,
+        default_cameras,
+        root_link: robot
+            .model()
+            .link_names()
+            .get(robot.model().root_link())
+            .cloned()
+            .unwrap_or_default(),
+    }
+}

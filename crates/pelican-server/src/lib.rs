@@ -9,11 +9,15 @@
 //! - [`convert`]: proto <-> engine conversions, destructuring every proto message exhaustively so
 //!   a new field fails to compile until it is handled.
 //! - [`status`]: the one exhaustive mapping from engine errors to `tonic::Status`.
+//! - [`images`]: wire images <-> RGB8 frames, with size limits and a decoded-byte budget.
+//! - [`deadline`]: the client's `grpc-timeout` as an engine deadline.
 //! - [`observe`]: request metrics and logs shared by every handler.
 //! - [`shutdown`]: SIGINT / SIGTERM as a future.
 
 pub mod config;
 pub mod convert;
+pub mod deadline;
+pub mod images;
 pub mod observe;
 pub mod server;
 pub mod services;
@@ -21,4 +25,4 @@ pub mod shutdown;
 pub mod status;
 
 pub use config::ServerConfig;
-pub use server::{ServerError, serve};
+pub use server::{Backends, ServerError, serve};

@@ -11,10 +11,18 @@ use tonic::server::NamedService;
 use tonic::transport::Server;
 
 use crate::config::ServerConfig;
+use crate::services::embodiments::EmbodimentsService;
 use crate::services::evaluation::EvaluationService;
-use crate::services::pending::{
-    PendingEmbodiments, PendingEvaluator, PendingRollouts, PendingSelection,
-};
+use crate::services::evaluator::EvaluatorService;
+use crate::services::pending::{PendingRollouts, PendingSelection};
+
+/// The loaded backends a server serves. Absent ones make their services NOT_SERVING and their
+/// RPCs UNAVAILABLE with the flag that would load them.
+#[derive(Debug, Clone, Default)]
+pub struct Backends {
+    pub evaluator: Option<pelican_engine::evaluator::EvaluatorHandle>,
+    pub embodiments: Option<pelican_engine::embodiment::Embodiments>,
+}
 
 /// Failures to start or run the server.
 #[derive(Debug, thiserror::Error)]
@@ -54,6 +62,7 @@ pub fn install_metrics(addr: std::net::SocketAddr) -> Result<(), ServerError> {
 /// and waits for the calls in flight to finish.
 pub async fn serve(
     config: ServerConfig,
+    backends: Backends,
     listener: TcpListener,
     shutdown: impl Future<Output = ()> + Send,
 ) -> Result<(), ServerError> {
@@ -68,13 +77,21 @@ pub async fn serve(
     health_reporter
         .set_serving::<v1::evaluation_server::EvaluationServer<EvaluationService>>()
         .await;
-    set_not_serving::<v1::embodiments_server::EmbodimentsServer<PendingEmbodiments>>(
-        &health_reporter,
-    )
-    .await;
+    type EmbodimentsServer = v1::embodiments_server::EmbodimentsServer<EmbodimentsService>;
+    if backends.embodiments.is_some() {
+        health_reporter.set_serving::<EmbodimentsServer>().await;
+    } else {
+        set_not_serving::<EmbodimentsServer>(&health_reporter).await;
+    }
     set_not_serving::<v1::rollouts_server::RolloutsServer<PendingRollouts>>(&health_reporter).await;
-    set_not_serving::<v1::evaluator_server::EvaluatorServer<PendingEvaluator>>(&health_reporter)
-        .await;
+    type EvaluatorServer = v1::evaluator_server::EvaluatorServer<EvaluatorService>;
+    match &backends.evaluator {
+        Some(handle) => {
+            health_reporter.set_serving::<EvaluatorServer>().await;
+            follow_health::<EvaluatorServer>(health_reporter.clone(), handle.health());
+        }
+        None => set_not_serving::<EvaluatorServer>(&health_reporter).await,
+    }
     set_not_serving::<v1::selection_server::SelectionServer<PendingSelection>>(&health_reporter)
         .await;
 
@@ -95,9 +112,11 @@ pub async fn serve(
                 .max_encoding_message_size(limit),
         )
         .add_service(
-            v1::embodiments_server::EmbodimentsServer::new(PendingEmbodiments)
-                .max_decoding_message_size(limit)
-                .max_encoding_message_size(limit),
+            v1::embodiments_server::EmbodimentsServer::new(EmbodimentsService::new(
+                backends.embodiments.clone(),
+            ))
+            .max_decoding_message_size(limit)
+            .max_encoding_message_size(limit),
         )
         .add_service(
             v1::rollouts_server::RolloutsServer::new(PendingRollouts)
@@ -105,9 +124,11 @@ pub async fn serve(
                 .max_encoding_message_size(limit),
         )
         .add_service(
-            v1::evaluator_server::EvaluatorServer::new(PendingEvaluator)
-                .max_decoding_message_size(limit)
-                .max_encoding_message_size(limit),
+            v1::evaluator_server::EvaluatorServer::new(EvaluatorService::new(
+                backends.evaluator.clone(),
+            ))
+            .max_decoding_message_size(limit)
+            .max_encoding_message_size(limit),
         )
         .add_service(
             v1::selection_server::SelectionServer::new(PendingSelection)
@@ -122,4 +143,21 @@ pub async fn serve(
 
 async fn set_not_serving<S: NamedService>(reporter: &tonic_health::server::HealthReporter) {
     reporter.set_not_serving::<S>().await;
+}
+
+/// Mirrors a backend's health (published after every batch) into grpc.health.v1.
+fn follow_health<S: NamedService>(
+    reporter: tonic_health::server::HealthReporter,
+    mut health: tokio::sync::watch::Receiver<bool>,
+) {
+    tokio::spawn(async move {
+        while health.changed().await.is_ok() {
+            let healthy = *health.borrow_and_update();
+            if healthy {
+                reporter.set_serving::<S>().await;
+            } else {
+                reporter.set_not_serving::<S>().await;
+            }
+        }
+    });
 }

@@ -1,6 +1,8 @@
 //! One module per subcommand.
 
 mod calibrate;
+mod embodiment;
+mod evaluator;
 mod rank;
 mod serve;
 
@@ -12,5 +14,9 @@ pub fn run(cli: Cli) -> Result<(), CliError> {
         Command::Serve(args) => serve::run(args),
         Command::Rank(args) => rank::run(args),
         Command::Calibrate(args) => calibrate::run(args),
+        Command::Evaluator(command) => evaluator::run(command),
+        Command::Fk(args) => embodiment::fk(args),
+        Command::Project(args) => embodiment::project(args),
+        Command::Render(args) => embodiment::render(args),
     }
 }

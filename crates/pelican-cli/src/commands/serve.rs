@@ -1,12 +1,14 @@
 //! `pelican serve`.
 
-use pelican_server::ServerConfig;
+use pelican_engine::evaluator::{EvaluatorHandle, EvaluatorPaths, EvaluatorQueueConfig};
+use pelican_server::{Backends, ServerConfig};
 
 use crate::cli::{LogFormat, ServeArgs};
 use crate::error::CliError;
 
 pub fn run(args: ServeArgs) -> Result<(), CliError> {
     init_logging(args.log_format);
+    let backends = load_backends(&args)?;
     let runtime = tokio::runtime::Builder::new_multi_thread()
         .enable_all()
         .build()
@@ -22,8 +24,38 @@ pub fn run(args: ServeArgs) -> Result<(), CliError> {
             max_message_bytes: args.max_message_bytes,
             metrics_addr: args.metrics_addr,
         };
-        pelican_server::serve(config, listener, pelican_server::shutdown::signal()).await?;
+        pelican_server::serve(
+            config,
+            backends,
+            listener,
+            pelican_server::shutdown::signal(),
+        )
+        .await?;
         Ok(())
+    })
+}
+
+/// Loads the model backends named on the command line.
+fn load_backends(args: &ServeArgs) -> Result<Backends, CliError> {
+    let evaluator = match &args.evaluator {
+        Some(model_dir) => Some(EvaluatorHandle::load(
+            &EvaluatorPaths {
+                model_dir: model_dir.clone(),
+                adapter_dir: args.evaluator_adapter.clone(),
+                heads_dir: args.evaluator_heads.clone(),
+            },
+            &EvaluatorQueueConfig {
+                capacity: args.evaluator_queue,
+                max_batch: args.evaluator_batch,
+            },
+        )?),
+        None => None,
+    };
+    let robots = super::embodiment::robots_dir(args.robots.as_deref());
+    let embodiments = Some(pelican_engine::embodiment::Embodiments::load(&robots)?);
+    Ok(Backends {
+        evaluator,
+        embodiments,
     })
 }
 

@@ -17,33 +17,6 @@ fn not_built<T>(component: Component) -> Result<T, Status> {
 }
 
 #[derive(Debug, Default, Clone)]
-pub struct PendingEmbodiments;
-
-#[tonic::async_trait]
-impl v1::embodiments_server::Embodiments for PendingEmbodiments {
-    async fn list_robots(
-        &self,
-        _request: Request<v1::ListRobotsRequest>,
-    ) -> Result<Response<v1::ListRobotsResponse>, Status> {
-        not_built(Component::Embodiment)
-    }
-
-    async fn describe_robot(
-        &self,
-        _request: Request<v1::DescribeRobotRequest>,
-    ) -> Result<Response<v1::DescribeRobotResponse>, Status> {
-        not_built(Component::Embodiment)
-    }
-
-    async fn render_action_video(
-        &self,
-        _request: Request<v1::RenderActionVideoRequest>,
-    ) -> Result<Response<v1::RenderActionVideoResponse>, Status> {
-        not_built(Component::Embodiment)
-    }
-}
-
-#[derive(Debug, Default, Clone)]
 pub struct PendingRollouts;
 
 type CandidateStream =
@@ -58,19 +31,6 @@ impl v1::rollouts_server::Rollouts for PendingRollouts {
         _request: Request<v1::GenerateRolloutsRequest>,
     ) -> Result<Response<Self::GenerateRolloutsStream>, Status> {
         not_built(Component::WorldModel)
-    }
-}
-
-#[derive(Debug, Default, Clone)]
-pub struct PendingEvaluator;
-
-#[tonic::async_trait]
-impl v1::evaluator_server::Evaluator for PendingEvaluator {
-    async fn score_rollouts(
-        &self,
-        _request: Request<v1::ScoreRolloutsRequest>,
-    ) -> Result<Response<v1::ScoreRolloutsResponse>, Status> {
-        not_built(Component::Evaluator)
     }
 }
 
