@@ -1,4 +1,5 @@
 //! Patch tokenizer: Wan interface, PCA fit, round trip (report Sec. 3.1; notes Sec. 7).
+#![cfg(feature = "world-model")]
 
 use candle_core::{Device, Tensor};
 use pelican_models::tokenizer::patch::PatchTokenizerConfig;

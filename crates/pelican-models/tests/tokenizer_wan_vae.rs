@@ -1,5 +1,6 @@
 //! The Wan2.1 VAE port against diffusers `AutoencoderKLWan` (fixtures from
 //! `tools/fixtures/world_model/gen_wan_vae_fixtures.py`, torch CPU float32).
+#![cfg(feature = "world-model")]
 
 use std::path::PathBuf;
 

@@ -1,4 +1,5 @@
 //! World-model DiT behaviour on CPU with tiny configs (report Sec. 3.3, 3.4).
+#![cfg(feature = "world-model")]
 
 mod world_model_common;
 

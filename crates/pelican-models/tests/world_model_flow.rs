@@ -1,4 +1,5 @@
 //! Flow matching, sampler, MoE router and causal schedule (report Sec. 3.1, 3.3, 3.4).
+#![cfg(feature = "world-model")]
 
 mod world_model_common;
 

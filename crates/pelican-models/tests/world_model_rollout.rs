@@ -1,4 +1,5 @@
 //! Batched multi-candidate rollouts (the engine's API; report Sec. 3.4).
+#![cfg(feature = "world-model")]
 
 mod world_model_common;
 

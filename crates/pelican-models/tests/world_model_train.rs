@@ -1,4 +1,5 @@
 //! Training stages, checkpoints and resume on CPU with the tiny config (report Sec. 3.1, 3.4).
+#![cfg(feature = "world-model")]
 
 mod world_model_common;
 
