@@ -326,9 +326,10 @@ async fn rpcs_without_backend_answer_unimplemented_naming_the_component() {
         .generate_rollouts(v1::GenerateRolloutsRequest::default())
         .await
         .unwrap_err();
-    assert_eq!(status.code(), Code::Unimplemented);
+    // Rollouts is built; without a checkpoint it is unavailable, naming the flag.
+    assert_eq!(status.code(), Code::Unavailable);
     assert!(
-        status.message().contains("world model"),
+        status.message().contains("--world-model DIR"),
         "{}",
         status.message()
     );

@@ -30,6 +30,8 @@ pub enum Command {
     Project(ProjectArgs),
     /// Render the skeleton action video of a trajectory to PNG frames and a GIF.
     Render(RenderArgs),
+    /// World-model rollouts of candidate trajectories from one frame, to PNG frames and a GIF.
+    Rollout(RolloutArgs),
     /// Run the Qwen3-VL evaluator directly.
     #[command(subcommand)]
     Evaluator(EvaluatorCommand),
@@ -123,6 +125,16 @@ pub struct ServeArgs {
     /// Default: `./robots` when it exists, else the registry of this source tree.
     #[arg(long, env = "PELICAN_ROBOTS")]
     pub robots: Option<PathBuf>,
+    /// World-model checkpoint folder (config.json, safetensors, tasks.json and a tokenizer/
+    /// sub-folder); serves Rollouts.
+    #[arg(long)]
+    pub world_model: Option<PathBuf>,
+    /// Most GenerateRollouts requests admitted at once; more get RESOURCE_EXHAUSTED.
+    #[arg(long, default_value_t = 8)]
+    pub world_model_queue: usize,
+    /// Most candidates per world-model network batch.
+    #[arg(long, default_value_t = 8)]
+    pub world_model_batch: usize,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
@@ -230,4 +242,43 @@ pub struct RenderArgs {
     /// Clamp values outside the joint limits instead of rejecting them.
     #[arg(long)]
     pub clamp: bool,
+}
+
+#[derive(Debug, clap::Args)]
+pub struct RolloutArgs {
+    /// World-model checkpoint folder (config.json, safetensors, tasks.json, tokenizer/).
+    #[arg(long)]
+    pub model: PathBuf,
+    /// The initial frame x_0 (PNG or JPEG), of the camera's size.
+    #[arg(long)]
+    pub frame: PathBuf,
+    /// Task instruction: one of the checkpoint's `tasks.json` entries.
+    #[arg(long)]
+    pub instruction: String,
+    /// Registry name of the robot.
+    #[arg(long)]
+    pub robot: String,
+    /// JSON camera file, or the name of one of the robot's registry cameras.
+    #[arg(long)]
+    pub camera: String,
+    /// JSON list of rows (one candidate) or list of candidates' lists of rows; rows of 28
+    /// values are the unified layout, others the robot's URDF joint order; 1 + 4 k rows.
+    #[arg(long)]
+    pub actions: PathBuf,
+    /// Output folder for frame_NNNN.png and rollout.gif (candidate_NN/ sub-folders when there
+    /// are several candidates).
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Seed of the sampler's noise.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// 0: the causal student; otherwise Euler steps of the bidirectional model.
+    #[arg(long, default_value_t = 0)]
+    pub sampling_steps: u32,
+    /// Robot registry folder (default: ./robots, else this source tree's).
+    #[arg(long, env = "PELICAN_ROBOTS")]
+    pub robots: Option<PathBuf>,
+    /// Frames per second of the GIF.
+    #[arg(long, default_value_t = 10.0)]
+    pub fps: f64,
 }

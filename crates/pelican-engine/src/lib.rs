@@ -10,6 +10,8 @@
 //! - [`backend`]: model backends on dedicated threads behind bounded, batching queues.
 //! - [`embodiment`]: registry queries, trajectory validation and action-video rendering.
 //! - [`evaluator`]: the VLM evaluator job (report Sec. 4.1) on its own thread.
+//! - [`world_model`]: the world-model rollout job (report Sec. 3.4): render, encode, roll out
+//!   and decode M candidates on the model's own thread, streaming each as it finishes.
 //! - [`model_version`]: checkpoint identities (SHA-256 over files).
 
 pub mod backend;
@@ -20,6 +22,7 @@ pub mod evaluator;
 pub mod model_version;
 pub mod ranking;
 pub mod validation;
+pub mod world_model;
 
 pub use error::EngineError;
 pub use validation::ValidationError;

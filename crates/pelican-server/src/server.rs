@@ -14,7 +14,8 @@ use crate::config::ServerConfig;
 use crate::services::embodiments::EmbodimentsService;
 use crate::services::evaluation::EvaluationService;
 use crate::services::evaluator::EvaluatorService;
-use crate::services::pending::{PendingRollouts, PendingSelection};
+use crate::services::pending::PendingSelection;
+use crate::services::rollouts::RolloutsService;
 
 /// The loaded backends a server serves. Absent ones make their services NOT_SERVING and their
 /// RPCs UNAVAILABLE with the flag that would load them.
@@ -22,6 +23,7 @@ use crate::services::pending::{PendingRollouts, PendingSelection};
 pub struct Backends {
     pub evaluator: Option<pelican_engine::evaluator::EvaluatorHandle>,
     pub embodiments: Option<pelican_engine::embodiment::Embodiments>,
+    pub world_model: Option<pelican_engine::world_model::WorldModelHandle>,
 }
 
 /// Failures to start or run the server.
@@ -83,7 +85,15 @@ pub async fn serve(
     } else {
         set_not_serving::<EmbodimentsServer>(&health_reporter).await;
     }
-    set_not_serving::<v1::rollouts_server::RolloutsServer<PendingRollouts>>(&health_reporter).await;
+    type RolloutsServer = v1::rollouts_server::RolloutsServer<RolloutsService>;
+    // Rollouts need the world model and the robot registry (to render action videos).
+    match (&backends.world_model, &backends.embodiments) {
+        (Some(handle), Some(_)) => {
+            health_reporter.set_serving::<RolloutsServer>().await;
+            follow_health::<RolloutsServer>(health_reporter.clone(), handle.health());
+        }
+        _ => set_not_serving::<RolloutsServer>(&health_reporter).await,
+    }
     type EvaluatorServer = v1::evaluator_server::EvaluatorServer<EvaluatorService>;
     match &backends.evaluator {
         Some(handle) => {
@@ -119,9 +129,12 @@ pub async fn serve(
             .max_encoding_message_size(limit),
         )
         .add_service(
-            v1::rollouts_server::RolloutsServer::new(PendingRollouts)
-                .max_decoding_message_size(limit)
-                .max_encoding_message_size(limit),
+            v1::rollouts_server::RolloutsServer::new(RolloutsService::new(
+                backends.world_model.clone(),
+                backends.embodiments.clone(),
+            ))
+            .max_decoding_message_size(limit)
+            .max_encoding_message_size(limit),
         )
         .add_service(
             v1::evaluator_server::EvaluatorServer::new(EvaluatorService::new(

@@ -4,6 +4,7 @@ mod calibrate;
 mod embodiment;
 mod evaluator;
 mod rank;
+mod rollout;
 mod serve;
 
 use crate::cli::{Cli, Command};
@@ -18,5 +19,6 @@ pub fn run(cli: Cli) -> Result<(), CliError> {
         Command::Fk(args) => embodiment::fk(args),
         Command::Project(args) => embodiment::project(args),
         Command::Render(args) => embodiment::render(args),
+        Command::Rollout(args) => rollout::run(args),
     }
 }

@@ -1,6 +1,7 @@
 //! `pelican serve`.
 
 use pelican_engine::evaluator::{EvaluatorHandle, EvaluatorPaths, EvaluatorQueueConfig};
+use pelican_engine::world_model::{WorldModelHandle, WorldModelQueueConfig};
 use pelican_server::{Backends, ServerConfig};
 
 use crate::cli::{LogFormat, ServeArgs};
@@ -53,9 +54,20 @@ fn load_backends(args: &ServeArgs) -> Result<Backends, CliError> {
     };
     let robots = super::embodiment::robots_dir(args.robots.as_deref());
     let embodiments = Some(pelican_engine::embodiment::Embodiments::load(&robots)?);
+    let world_model = match &args.world_model {
+        Some(dir) => Some(WorldModelHandle::load(
+            dir,
+            &WorldModelQueueConfig {
+                capacity: args.world_model_queue,
+                max_batch: args.world_model_batch,
+            },
+        )?),
+        None => None,
+    };
     Ok(Backends {
         evaluator,
         embodiments,
+        world_model,
     })
 }
 

@@ -4,10 +4,13 @@
 //! - [`evaluation`]: `Evaluation` (RankPolicies works; suite runs arrive with the engine).
 //! - [`evaluator`]: `Evaluator.ScoreRollouts` on the evaluator backend (UNAVAILABLE when the
 //!   server was started without one).
-//! - [`pending`]: `Rollouts`, `Selection`, whose backends are not part of this
-//!   build yet: every RPC answers UNIMPLEMENTED naming the missing component.
+//! - [`rollouts`]: `Rollouts.GenerateRollouts` on the world-model backend, streaming each
+//!   candidate as it finishes (UNAVAILABLE without `--world-model DIR` or `--robots DIR`).
+//! - [`pending`]: `Selection`, whose engine is not part of this build yet: its RPC answers
+//!   UNIMPLEMENTED naming the missing component.
 
 pub mod embodiments;
 pub mod evaluation;
 pub mod evaluator;
 pub mod pending;
+pub mod rollouts;

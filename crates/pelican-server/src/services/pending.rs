@@ -1,10 +1,7 @@
-//! Services whose backends are not part of this build yet. They are registered so that clients
+//! Services whose engines are not part of this build yet. They are registered so that clients
 //! see the whole API (and reflection lists it), and every RPC answers UNIMPLEMENTED with a
 //! message naming the missing component instead of inventing an answer.
 
-use std::pin::Pin;
-
-use futures::Stream;
 use pelican_engine::EngineError;
 use pelican_engine::components::Component;
 use pelican_proto::v1;
@@ -14,24 +11,6 @@ use crate::status;
 
 fn not_built<T>(component: Component) -> Result<T, Status> {
     Err(status::to_status(EngineError::NotImplemented(component)))
-}
-
-#[derive(Debug, Default, Clone)]
-pub struct PendingRollouts;
-
-type CandidateStream =
-    Pin<Box<dyn Stream<Item = Result<v1::RolloutCandidate, Status>> + Send + 'static>>;
-
-#[tonic::async_trait]
-impl v1::rollouts_server::Rollouts for PendingRollouts {
-    type GenerateRolloutsStream = CandidateStream;
-
-    async fn generate_rollouts(
-        &self,
-        _request: Request<v1::GenerateRolloutsRequest>,
-    ) -> Result<Response<Self::GenerateRolloutsStream>, Status> {
-        not_built(Component::WorldModel)
-    }
 }
 
 #[derive(Debug, Default, Clone)]

@@ -1,0 +1,210 @@
+//! `pelican.v1.Rollouts`: GenerateRollouts on the world-model backend (report Sec. 3.4),
+//! streaming one `RolloutCandidate` per candidate as soon as it is finished.
+
+use std::pin::Pin;
+use std::time::Instant;
+
+use futures::Stream;
+use pelican_engine::EngineError;
+use pelican_engine::components::Component;
+use pelican_engine::embodiment::Embodiments;
+use pelican_engine::validation::FieldPath;
+use pelican_engine::world_model::{
+    FinishedCandidate, MAX_CANDIDATES, RolloutsInput, ValidGenerateRollouts, WorldModelHandle,
+};
+use pelican_proto::v1;
+use tonic::{Request, Response, Status};
+
+use crate::images::{self, DecodeBudget};
+use crate::services::embodiments::MAX_ROBOT_NAME_BYTES;
+use crate::{convert, deadline, observe, status};
+
+#[derive(Debug, Clone)]
+pub struct RolloutsService {
+    world_model: Option<WorldModelHandle>,
+    embodiments: Option<Embodiments>,
+}
+
+impl RolloutsService {
+    pub fn new(world_model: Option<WorldModelHandle>, embodiments: Option<Embodiments>) -> Self {
+        Self {
+            world_model,
+            embodiments,
+        }
+    }
+
+    fn loaded(&self) -> Result<(&WorldModelHandle, &Embodiments), EngineError> {
+        let world_model = self
+            .world_model
+            .as_ref()
+            .ok_or_else(|| EngineError::Unavailable {
+                component: Component::WorldModel,
+                reason: "start the server with `--world-model DIR` (a world-model checkpoint \
+                         folder with a tokenizer/ sub-folder)"
+                    .into(),
+            })?;
+        let embodiments = self
+            .embodiments
+            .as_ref()
+            .ok_or_else(|| EngineError::Unavailable {
+                component: Component::Embodiment,
+                reason: "start the server with `--robots DIR` (a robot registry folder)".into(),
+            })?;
+        Ok((world_model, embodiments))
+    }
+}
+
+/// `GenerateRolloutsRequest` -> the engine's validated request and the output format.
+fn rollouts_request(
+    embodiments: &Embodiments,
+    request: v1::GenerateRolloutsRequest,
+) -> Result<(ValidGenerateRollouts, v1::ImageFormat), EngineError> {
+    let v1::GenerateRolloutsRequest {
+        initial_frame,
+        instruction,
+        robot,
+        camera,
+        candidates,
+        seed,
+        format,
+        sampling_steps,
+    } = request;
+    let format = v1::ImageFormat::try_from(format).map_err(|_| {
+        EngineError::Invalid(
+            FieldPath::root("format").error(format!("unknown ImageFormat {format}")),
+        )
+    })?;
+    let robot_field = FieldPath::root("robot");
+    if robot.len() > MAX_ROBOT_NAME_BYTES {
+        return Err(robot_field
+            .error(format!(
+                "must be at most {MAX_ROBOT_NAME_BYTES} bytes, got {}",
+                robot.len()
+            ))
+            .into());
+    }
+    let candidates_field = FieldPath::root("candidates");
+    if candidates.len() > MAX_CANDIDATES {
+        return Err(candidates_field
+            .error(format!(
+                "allows at most {MAX_CANDIDATES} entries, got {}",
+                candidates.len()
+            ))
+            .into());
+    }
+    let frame_field = FieldPath::root("initial_frame");
+    let frame =
+        initial_frame.ok_or_else(|| EngineError::Invalid(frame_field.error("is required")))?;
+    let frame = images::decode(
+        &frame_field,
+        &frame,
+        &mut DecodeBudget::new(images::DEFAULT_DECODED_BUDGET),
+    )?;
+    let frame = image::RgbImage::from_raw(frame.width as u32, frame.height as u32, frame.data)
+        .ok_or_else(|| EngineError::Internal("initial frame buffer size".into()))?;
+    let camera_field = FieldPath::root("camera");
+    let camera = camera.ok_or_else(|| EngineError::Invalid(camera_field.error("is required")))?;
+    let camera = convert::camera(&camera_field, camera)?;
+    let valid = ValidGenerateRollouts::new(
+        embodiments,
+        RolloutsInput {
+            initial_frame: frame,
+            instruction,
+            robot,
+            camera,
+            candidates: candidates.into_iter().map(convert::trajectory).collect(),
+            seed,
+            sampling_steps,
+        },
+    )?;
+    Ok((valid, format))
+}
+
+fn candidate_message(
+    candidate: FinishedCandidate,
+    format: v1::ImageFormat,
+    models: &[v1::ModelVersion],
+    started: Instant,
+) -> Result<v1::RolloutCandidate, EngineError> {
+    let FinishedCandidate {
+        index,
+        frames,
+        timings,
+    } = candidate;
+    let frames = frames
+        .into_iter()
+        .map(|f| {
+            let (w, h) = f.dimensions();
+            images::encode(w, h, f.into_raw(), format).map_err(EngineError::Internal)
+        })
+        .collect::<Result<Vec<_>, _>>()?;
+    let ms = |d: std::time::Duration| d.as_secs_f64() * 1e3;
+    Ok(v1::RolloutCandidate {
+        candidate_index: index as u32,
+        frames,
+        timings: Some(v1::StageTimings {
+            render_ms: ms(timings.render),
+            encode_ms: ms(timings.encode),
+            rollout_ms: ms(timings.rollout),
+            decode_ms: ms(timings.decode),
+            queue_ms: ms(timings.queued),
+            total_ms: ms(started.elapsed()),
+            ..Default::default()
+        }),
+        models: models.to_vec(),
+    })
+}
+
+type CandidateStream =
+    Pin<Box<dyn Stream<Item = Result<v1::RolloutCandidate, Status>> + Send + 'static>>;
+
+#[tonic::async_trait]
+impl v1::rollouts_server::Rollouts for RolloutsService {
+    type GenerateRolloutsStream = CandidateStream;
+
+    #[tracing::instrument(skip_all, fields(rpc = "GenerateRollouts"))]
+    async fn generate_rollouts(
+        &self,
+        request: Request<v1::GenerateRolloutsRequest>,
+    ) -> Result<Response<Self::GenerateRolloutsStream>, Status> {
+        let started = Instant::now();
+        let deadline = deadline::of(&request);
+        let result = async {
+            let (handle, embodiments) = self.loaded()?;
+            let (handle, embodiments) = (handle.clone(), embodiments.clone());
+            let request = request.into_inner();
+            // Decoding the frame and checking trajectories is CPU work: off the async workers.
+            let (valid, format) =
+                tokio::task::spawn_blocking(move || rollouts_request(&embodiments, request))
+                    .await
+                    .map_err(|e| EngineError::Internal(format!("decode task: {e}")))??;
+            let models: Vec<v1::ModelVersion> = handle
+                .versions()
+                .iter()
+                .map(convert::model_version)
+                .collect();
+            let candidates = handle.generate(valid, deadline)?;
+            // The engine stream stops the rollout when dropped, i.e. when the client goes away.
+            let stream = futures::stream::unfold(
+                (candidates, models, false),
+                move |(mut candidates, models, failed)| async move {
+                    if failed {
+                        return None;
+                    }
+                    let item = candidates.next().await?;
+                    let message = item
+                        .and_then(|c| candidate_message(c, format, &models, started))
+                        .map_err(status::to_status);
+                    let failed = message.is_err();
+                    Some((message, (candidates, models, failed)))
+                },
+            );
+            Ok::<_, EngineError>(Box::pin(stream) as CandidateStream)
+        }
+        .await
+        .map(Response::new)
+        .map_err(status::to_status);
+        observe::record("GenerateRollouts", started, &result);
+        result
+    }
+}
