@@ -2,14 +2,18 @@
 //! (a `DitConfig::tiny()` DiT with unified 28-d actions and a fitted `PatchTokenizer`).
 
 use std::path::Path;
+use std::time::Instant;
 
 use candle_core::{Device, Tensor};
 use futures::StreamExt;
 use pelican_embodiment::CameraSpec;
 use pelican_embodiment::registry::bundled_robots_dir;
+use pelican_engine::EngineError;
 use pelican_engine::embodiment::Embodiments;
+use pelican_engine::validation::FieldPath;
 use pelican_engine::world_model::{
-    TASKS_FILE, TOKENIZER_DIR, WorldModelHandle, WorldModelQueueConfig,
+    RolloutsInput, TASKS_FILE, TOKENIZER_DIR, ValidGenerateRollouts, WorldModelHandle,
+    WorldModelQueueConfig,
 };
 use pelican_models::tokenizer::PatchTokenizer;
 use pelican_models::tokenizer::patch::PatchTokenizerConfig;
@@ -98,11 +102,12 @@ fn small_camera(emb: &Embodiments) -> v1::Camera {
     }
 }
 
-/// Panda rows in URDF joint order; candidate `m` sweeps joint 1 at its own speed.
+/// Panda rows in URDF joint order; candidate `m` sweeps joints 1 and 4 at its own speed
+/// (joint 4 stays below its upper limit -0.07 for up to 5 rows).
 fn panda_trajectory(m: usize, rows: usize) -> v1::ActionTrajectory {
     let values = (0..rows)
         .flat_map(|t| {
-            let s = t as f64 * 0.1 * (m + 1) as f64;
+            let s = t as f64 * 0.05 * (1 + m % 8) as f64;
             [s, -0.3, 0.0, -2.0 + s, 0.0, 1.8, 0.8, 0.03]
         })
         .collect();
@@ -297,4 +302,73 @@ async fn generate_rollouts_without_a_world_model_is_unavailable() {
         status.message()
     );
     server.shutdown().await.unwrap();
+}
+
+/// The engine's validated request for `request(emb, candidates, seed)`.
+fn valid_request(emb: &Embodiments, candidates: usize, seed: u64) -> ValidGenerateRollouts {
+    let wire = request(emb, candidates, seed);
+    let camera_field = FieldPath::root("camera");
+    let frame = image::RgbImage::from_raw(
+        SIZE,
+        SIZE,
+        (0..SIZE * SIZE * 3).map(|i| (i % 251) as u8).collect(),
+    )
+    .unwrap();
+    ValidGenerateRollouts::new(
+        emb,
+        RolloutsInput {
+            initial_frame: frame,
+            instruction: wire.instruction,
+            robot: wire.robot,
+            camera: pelican_server::convert::camera(&camera_field, wire.camera.unwrap()).unwrap(),
+            candidates: wire
+                .candidates
+                .into_iter()
+                .map(pelican_server::convert::trajectory)
+                .collect(),
+            seed,
+            sampling_steps: 0,
+        },
+    )
+    .unwrap()
+}
+
+#[tokio::test]
+async fn deadlines_and_dropped_streams_stop_a_request() {
+    let checkpoint = tempfile::tempdir().unwrap();
+    write_checkpoint(checkpoint.path());
+    let emb = Embodiments::load(&bundled_robots_dir()).unwrap();
+    let handle = WorldModelHandle::load(
+        checkpoint.path(),
+        &WorldModelQueueConfig {
+            capacity: 2,
+            max_batch: 1,
+        },
+    )
+    .unwrap();
+    let mut expired = handle
+        .generate(valid_request(&emb, 2, 0), Some(Instant::now()))
+        .unwrap();
+    let first = expired.next().await.expect("one message");
+    assert!(
+        matches!(first, Err(EngineError::DeadlineExceeded { .. })),
+        "{first:?}"
+    );
+    assert!(expired.next().await.is_none(), "nothing after the error");
+
+    // A client that goes away after the first candidate; the thread moves on to the next
+    // request, which gets the same frames as a request on its own.
+    let mut abandoned = handle.generate(valid_request(&emb, 32, 5), None).unwrap();
+    let one = abandoned.next().await.unwrap().unwrap();
+    drop(abandoned);
+    let mut fresh = handle.generate(valid_request(&emb, 1, 5), None).unwrap();
+    let again = fresh.next().await.unwrap().unwrap();
+    assert!(fresh.next().await.is_none());
+    assert_eq!(one.index, 0);
+    assert_eq!(again.index, 0);
+    assert_eq!(
+        one.frames, again.frames,
+        "candidate 0 does not depend on the others"
+    );
+    assert!(*handle.health().borrow(), "the model thread is still up");
 }
