@@ -142,6 +142,18 @@ fn request(emb: &Embodiments, candidates: usize, seed: u64) -> v1::GenerateRollo
     }
 }
 
+/// grpc.health.v1 status of the Rollouts service.
+async fn rollouts_health(channel: &tonic::transport::Channel) -> i32 {
+    HealthClient::new(channel.clone())
+        .check(HealthCheckRequest {
+            service: "pelican.v1.Rollouts".into(),
+        })
+        .await
+        .unwrap()
+        .into_inner()
+        .status
+}
+
 /// Candidates of one call, sorted by index: (index, frames as raw RGB8).
 async fn generate(
     client: &mut RolloutsClient<tonic::transport::Channel>,
@@ -199,14 +211,7 @@ async fn generate_rollouts_streams_every_candidate() {
     )
     .await;
     let channel = server.channel().await;
-    let health = HealthClient::new(channel.clone())
-        .check(HealthCheckRequest {
-            service: "pelican.v1.Rollouts".into(),
-        })
-        .await
-        .unwrap()
-        .into_inner()
-        .status;
+    let health = rollouts_health(&channel).await;
     assert_eq!(health, ServingStatus::Serving as i32);
 
     let mut client = RolloutsClient::new(channel);
@@ -283,14 +288,7 @@ async fn generate_rollouts_without_a_world_model_is_unavailable() {
     )
     .await;
     let channel = server.channel().await;
-    let health = HealthClient::new(channel.clone())
-        .check(HealthCheckRequest {
-            service: "pelican.v1.Rollouts".into(),
-        })
-        .await
-        .unwrap()
-        .into_inner()
-        .status;
+    let health = rollouts_health(&channel).await;
     assert_eq!(health, ServingStatus::NotServing as i32);
     let status = generate(&mut RolloutsClient::new(channel), request(&emb, 1, 0))
         .await

@@ -129,7 +129,8 @@ pub struct ServeArgs {
     /// sub-folder); serves Rollouts.
     #[arg(long)]
     pub world_model: Option<PathBuf>,
-    /// Most GenerateRollouts requests admitted at once; more get RESOURCE_EXHAUSTED.
+    /// Most GenerateRollouts requests waiting behind the running one; more get
+    /// RESOURCE_EXHAUSTED.
     #[arg(long, default_value_t = 8)]
     pub world_model_queue: usize,
     /// Most candidates per world-model network batch.

@@ -234,7 +234,7 @@ impl ModelLimits {
 /// Settings of the world-model queue.
 #[derive(Debug, Clone)]
 pub struct WorldModelQueueConfig {
-    /// Requests admitted at once (running one included).
+    /// Requests waiting behind the running one; more are refused as overloaded.
     pub capacity: usize,
     /// Candidates per network batch.
     pub max_batch: usize,
@@ -365,7 +365,6 @@ impl WorldModelHandle {
             ModelVersion::of_dirs("world_model", &[dir])?,
             ModelVersion::of_dirs("tokenizer", &[&tokenizer_dir])?,
         ];
-        // One queued request at most per admitted slot; the running one has left the queue.
         let (jobs, receiver) = std_mpsc::sync_channel::<Job>(queue.capacity);
         let (health_tx, health) = watch::channel(true);
         let runner = ModelThread {
