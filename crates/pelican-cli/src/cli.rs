@@ -32,6 +32,9 @@ pub enum Command {
     Render(RenderArgs),
     /// World-model rollouts of candidate trajectories from one frame, to PNG frames and a GIF.
     Rollout(RolloutArgs),
+    /// Train models.
+    #[command(subcommand)]
+    Train(TrainCommand),
     /// Run the Qwen3-VL evaluator directly.
     #[command(subcommand)]
     Evaluator(EvaluatorCommand),
@@ -282,4 +285,24 @@ pub struct RolloutArgs {
     /// Frames per second of the GIF.
     #[arg(long, default_value_t = 10.0)]
     pub fps: f64,
+}
+
+#[derive(Debug, Subcommand)]
+pub enum TrainCommand {
+    /// The world-model recipe (flow matching, teacher forcing, 4-step distillation) on
+    /// pre-encoded latent clips; rerunning the same command resumes.
+    WorldModel(TrainWorldModelArgs),
+}
+
+#[derive(Debug, clap::Args)]
+pub struct TrainWorldModelArgs {
+    /// JSON training spec: {"model": DitConfig, "stages": [TrainConfig, ..]}.
+    #[arg(long)]
+    pub config: PathBuf,
+    /// Latent clips (safetensors written by `LatentDataset::save`).
+    #[arg(long)]
+    pub data: PathBuf,
+    /// Output folder: one checkpoint folder per stage (`<i>_<stage>/`).
+    #[arg(long)]
+    pub out: PathBuf,
 }

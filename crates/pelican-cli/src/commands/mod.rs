@@ -6,6 +6,7 @@ mod evaluator;
 mod rank;
 mod rollout;
 mod serve;
+mod train;
 
 use crate::cli::{Cli, Command};
 use crate::error::CliError;
@@ -16,6 +17,7 @@ pub fn run(cli: Cli) -> Result<(), CliError> {
         Command::Rank(args) => rank::run(args),
         Command::Calibrate(args) => calibrate::run(args),
         Command::Evaluator(command) => evaluator::run(command),
+        Command::Train(command) => train::run(command),
         Command::Fk(args) => embodiment::fk(args),
         Command::Project(args) => embodiment::project(args),
         Command::Render(args) => embodiment::render(args),
