@@ -53,13 +53,6 @@ def test_health_reports_loaded_components(client):
             "Best-of-N selection engine",
         ),
         (
-            lambda c: list(
-                c.generate_rollouts(OBSERVATION, "stack the cube", "franka_panda", CAMERA, CHUNKS)
-            ),
-            "pelican.v1.Rollouts/GenerateRollouts",
-            "world model backend",
-        ),
-        (
             lambda c: c.start_evaluation(suite_name="demo"),
             "pelican.v1.Evaluation/StartEvaluation",
             "evaluation-run engine",
@@ -100,6 +93,15 @@ def test_score_rollouts_without_evaluator_is_unavailable(client):
     assert caught.value.method == "pelican.v1.Evaluator/ScoreRollouts"
     assert "evaluator backend is not loaded" in caught.value.message
     assert "--evaluator" in caught.value.message
+
+
+def test_generate_rollouts_without_world_model_is_unavailable(client):
+    with pytest.raises(Unavailable) as caught:
+        list(client.generate_rollouts(OBSERVATION, "stack the cube", "franka_panda", CAMERA, CHUNKS))
+    assert caught.value.code == grpc.StatusCode.UNAVAILABLE
+    assert caught.value.method == "pelican.v1.Rollouts/GenerateRollouts"
+    assert "world model backend is not loaded" in caught.value.message
+    assert "--world-model" in caught.value.message
 
 
 def test_deadline_exceeded(client):
