@@ -74,6 +74,17 @@ async fn list_and_describe_robots() {
         panda.joints[3].upper < 0.0,
         "Panda joint 4 is limited below zero"
     );
+    // Franka's published joint speed limits: 2.175 rad/s for joints 1-4, 2.61 for 5-7.
+    assert!(
+        (panda.joints[0].max_velocity - 2.175).abs() < 1e-9,
+        "{:?}",
+        panda.joints[0]
+    );
+    assert!(
+        (panda.joints[6].max_velocity - 2.61).abs() < 1e-9,
+        "{:?}",
+        panda.joints[6]
+    );
     assert!(!panda.default_cameras.is_empty());
     assert_eq!(panda.grippers.len(), 1);
 

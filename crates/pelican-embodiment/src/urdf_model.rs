@@ -55,6 +55,9 @@ pub struct ModelJoint {
     pub axis: Unit<Vector3<f64>>,
     /// Position limits (revolute and prismatic joints only).
     pub limits: Option<(f64, f64)>,
+    /// Speed limit from the URDF `<limit velocity=..>` (rad/s or m/s); None when the URDF
+    /// gives none (urdf-rs reads a missing value as 0).
+    pub max_velocity: Option<f64>,
     /// Set for joints that follow another joint.
     pub mimic: Option<Mimic>,
     /// Index among the actuated joints, for actuated joints.
@@ -219,6 +222,9 @@ impl KinematicModel {
                         })
                     }
                 };
+            let velocity = joint.limit.velocity;
+            let max_velocity = (kind != JointKind::Fixed && velocity.is_finite() && velocity > 0.0)
+                .then_some(velocity);
             joints.push(ModelJoint {
                 name: joint.name.clone(),
                 kind,
@@ -227,6 +233,7 @@ impl KinematicModel {
                 origin,
                 axis,
                 limits,
+                max_velocity,
                 mimic,
                 actuated: actuated_names.get(joint.name.as_str()).copied(),
             });

@@ -276,7 +276,12 @@ pub fn robot_description(robot: &pelican_embodiment::Robot) -> v1::RobotDescript
             lower: j.lower.unwrap_or(0.0),
             upper: j.upper.unwrap_or(0.0),
             unlimited: j.lower.is_none() && j.upper.is_none(),
-            max_velocity: 0.0,
+            max_velocity: robot
+                .model()
+                .actuated_joints()
+                .find(|k| k.name == j.name)
+                .and_then(|k| k.max_velocity)
+                .unwrap_or(0.0),
             unified_slot: j.slot as u32,
         })
         .collect();
