@@ -410,3 +410,59 @@ async fn shutdown_drains_calls_in_flight() {
     assert_eq!(reply.into_inner().policies.len(), 20);
     server.join().await.unwrap();
 }
+
+#[tokio::test]
+async fn bearer_tokens_guard_every_call_but_health() {
+    let server = TestServer::start(ServerConfig {
+        auth_tokens: pelican_server::auth::Tokens::from_list("ci-token-1,ci-token-2", "test")
+            .unwrap(),
+        ..ServerConfig::default()
+    })
+    .await;
+    let channel = server.channel().await;
+    let request = || v1::RankPoliciesRequest {
+        policies: five_policies(),
+        bootstrap: None,
+    };
+    let with_header = |value: Option<&str>| {
+        let mut r = tonic::Request::new(request());
+        if let Some(v) = value {
+            r.metadata_mut().insert("authorization", v.parse().unwrap());
+        }
+        r
+    };
+    let mut client = EvaluationClient::new(channel.clone());
+    let mut messages = Vec::new();
+    for header in [
+        None,
+        Some("Bearer wrong"),
+        Some("Basic ci-token-1"),
+        Some("Bearer ci-token-"),
+    ] {
+        let status = client.rank_policies(with_header(header)).await.unwrap_err();
+        assert_eq!(status.code(), Code::Unauthenticated, "{header:?}");
+        messages.push(status.message().to_string());
+    }
+    // One message whatever failed, so callers learn nothing about which part was wrong.
+    assert!(
+        messages
+            .iter()
+            .all(|m| m == pelican_server::auth::UNAUTHENTICATED_MESSAGE)
+    );
+    for token in ["Bearer ci-token-1", "Bearer ci-token-2"] {
+        let reply = client
+            .rank_policies(with_header(Some(token)))
+            .await
+            .unwrap();
+        assert_eq!(reply.into_inner().policies.len(), 5);
+    }
+    // Health checks need no token.
+    let health = HealthClient::new(channel)
+        .check(HealthCheckRequest {
+            service: "pelican.v1.Evaluation".into(),
+        })
+        .await
+        .unwrap();
+    assert_eq!(health.into_inner().status, ServingStatus::Serving as i32);
+    server.shutdown().await.unwrap();
+}

@@ -124,6 +124,11 @@ pub struct ServeArgs {
     /// Most videos per evaluator forward batch.
     #[arg(long, default_value_t = 8)]
     pub evaluator_batch: usize,
+    /// File of bearer tokens (one per line, `#` comments) every call except health checks must
+    /// present as `authorization: Bearer <token>`; more come from `PELICAN_AUTH_TOKENS`
+    /// (comma-separated). None configured = no authentication.
+    #[arg(long)]
+    pub auth_tokens_file: Option<PathBuf>,
     /// Robot registry folder (one sub-folder per robot with `robot.toml` and its URDF).
     /// Default: `./robots` when it exists, else the registry of this source tree.
     #[arg(long, env = "PELICAN_ROBOTS")]

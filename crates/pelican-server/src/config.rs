@@ -13,6 +13,8 @@ pub struct ServerConfig {
     pub max_message_bytes: usize,
     /// Where Prometheus metrics are served (plain HTTP, `/metrics`); None disables them.
     pub metrics_addr: Option<SocketAddr>,
+    /// Bearer tokens every call (except health checks) must present; empty = no auth.
+    pub auth_tokens: crate::auth::Tokens,
 }
 
 impl Default for ServerConfig {
@@ -20,6 +22,7 @@ impl Default for ServerConfig {
         Self {
             max_message_bytes: DEFAULT_MAX_MESSAGE_BYTES,
             metrics_addr: None,
+            auth_tokens: crate::auth::Tokens::default(),
         }
     }
 }

@@ -1,6 +1,7 @@
 //! The gRPC face of pelican (API v1, `proto/pelican/v1/`).
 //!
 //! Module map:
+//! - [`auth`]: bearer-token authentication as a tower layer (health stays open).
 //! - [`config`]: [`ServerConfig`], every knob of a running server.
 //! - [`server`]: assembles services, health, reflection and limits; serves until shutdown and
 //!   drains in-flight calls.
@@ -14,6 +15,7 @@
 //! - [`observe`]: request metrics and logs shared by every handler.
 //! - [`shutdown`]: SIGINT / SIGTERM as a future.
 
+pub mod auth;
 pub mod config;
 pub mod convert;
 pub mod deadline;

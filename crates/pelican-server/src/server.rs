@@ -113,7 +113,11 @@ pub async fn serve(
     let local = listener.local_addr().ok();
     tracing::info!(addr = ?local, max_message_bytes = limit, "pelican serving");
 
+    if !config.auth_tokens.is_empty() {
+        tracing::info!(tokens = ?config.auth_tokens, "bearer-token authentication on");
+    }
     Server::builder()
+        .layer(crate::auth::AuthLayer::new(config.auth_tokens.clone()))
         .add_service(health_service)
         .add_service(reflection)
         .add_service(
