@@ -26,6 +26,8 @@ pub enum CliError {
     },
     #[error("model: {0}")]
     Model(String),
+    #[error("authentication: {0}")]
+    Auth(String),
     #[error("cannot start the async runtime: {0}")]
     Runtime(std::io::Error),
 }

@@ -61,7 +61,7 @@ fn auth_tokens(args: &ServeArgs) -> Result<pelican_server::auth::Tokens, CliErro
                 .map(str::to_string),
         );
     }
-    Tokens::new(all, "the configured bearer tokens").map_err(|e| CliError::Model(e.to_string()))
+    Tokens::new(all, "the configured bearer tokens").map_err(|e| CliError::Auth(e.to_string()))
 }
 
 /// Loads the model backends named on the command line.
