@@ -55,13 +55,8 @@ impl TestServer {
 
     /// Asks the server to stop, then waits until it has drained in-flight calls and returned.
     pub async fn shutdown(mut self) -> Result<(), pelican_server::ServerError> {
-        if let Some(stop) = self.stop.take() {
-            let _ = stop.send(());
-        }
-        match self.task.take() {
-            Some(task) => task.await.expect("server task does not panic"),
-            None => Ok(()),
-        }
+        self.signal_shutdown();
+        self.join().await
     }
 
     /// Sends the shutdown signal without waiting.

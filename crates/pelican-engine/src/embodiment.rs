@@ -11,7 +11,7 @@ use pelican_embodiment::{
 };
 
 use crate::error::EngineError;
-use crate::validation::{FieldPath, ValidationError, check_count};
+use crate::validation::{FieldPath, ValidationError};
 
 /// Most rows of one action trajectory.
 pub const MAX_ACTION_ROWS: usize = 256;
@@ -147,12 +147,12 @@ impl Embodiments {
             ))));
         }
         let rows: Vec<Vec<f64>> = values.chunks(expected).map(|r| r.to_vec()).collect();
-        check_count(
-            &field.field("values").with_suffix(" rows"),
-            rows.len(),
-            1,
-            MAX_ACTION_ROWS,
-        )?;
+        if rows.is_empty() || rows.len() > MAX_ACTION_ROWS {
+            return Err(EngineError::Invalid(field.field("values").error(format!(
+                "must hold 1..={MAX_ACTION_ROWS} rows, got {}",
+                rows.len()
+            ))));
+        }
         let clamp = if clamp_to_limits {
             Clamp::Clamp
         } else {
@@ -190,16 +190,6 @@ impl Embodiments {
             }
         };
         frames.map_err(|e| EngineError::Internal(format!("rendering validated rows: {e}")))
-    }
-}
-
-trait WithSuffix {
-    fn with_suffix(&self, suffix: &str) -> FieldPath;
-}
-
-impl WithSuffix for FieldPath {
-    fn with_suffix(&self, suffix: &str) -> FieldPath {
-        FieldPath::root(&format!("{self}{suffix}"))
     }
 }
 

@@ -203,38 +203,43 @@ impl BatchBackend for CandleEvaluator {
                     .collect()
             }
             Err(error) => {
-                let error = evaluator_error(error);
-                batch.iter().map(|_| Err(clone_error(&error))).collect()
+                // Every request of the batch gets the same failure.
+                let failure = BatchFailure::from(error);
+                batch.iter().map(|_| Err(failure.to_engine())).collect()
             }
         }
     }
 }
 
-fn evaluator_error(error: EvaluatorError) -> EngineError {
-    match error {
-        EvaluatorError::Input { field, reason } => {
-            EngineError::Invalid(ValidationError::new(field, reason))
+/// A batch failure in a form every request of the batch can get a copy of
+/// (`EvaluatorError` carries non-clonable sources).
+enum BatchFailure {
+    Invalid(ValidationError),
+    Internal(String),
+}
+
+impl From<EvaluatorError> for BatchFailure {
+    fn from(error: EvaluatorError) -> Self {
+        match error {
+            EvaluatorError::Input { field, reason } => {
+                Self::Invalid(ValidationError::new(field, reason))
+            }
+            other @ (EvaluatorError::Config { .. }
+            | EvaluatorError::Io { .. }
+            | EvaluatorError::Weight { .. }
+            | EvaluatorError::Adapter(_)
+            | EvaluatorError::Tokenizer(_)
+            | EvaluatorError::Candle(_)) => Self::Internal(format!("evaluator: {other}")),
         }
-        other @ (EvaluatorError::Config { .. }
-        | EvaluatorError::Io { .. }
-        | EvaluatorError::Weight { .. }
-        | EvaluatorError::Adapter(_)
-        | EvaluatorError::Tokenizer(_)
-        | EvaluatorError::Candle(_)) => EngineError::Internal(format!("evaluator: {other}")),
     }
 }
 
-/// Engine errors carry non-clonable sources elsewhere; the ones a batch shares are plain.
-fn clone_error(error: &EngineError) -> EngineError {
-    match error {
-        EngineError::Invalid(v) => EngineError::Invalid(v.clone()),
-        other @ (EngineError::NotImplemented(_)
-        | EngineError::Unavailable { .. }
-        | EngineError::Overloaded { .. }
-        | EngineError::DeadlineExceeded { .. }
-        | EngineError::Cancelled { .. }
-        | EngineError::NotFound { .. }
-        | EngineError::Internal(_)) => EngineError::Internal(other.to_string()),
+impl BatchFailure {
+    fn to_engine(&self) -> EngineError {
+        match self {
+            Self::Invalid(v) => EngineError::Invalid(v.clone()),
+            Self::Internal(m) => EngineError::Internal(m.clone()),
+        }
     }
 }
 

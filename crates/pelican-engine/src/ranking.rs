@@ -156,17 +156,20 @@ fn check_outcome_presence(
     with_reference: usize,
 ) -> Result<usize, ValidationError> {
     let root = FieldPath::root("policies");
-    for (count, field) in [
-        (with_estimated, "estimated_outcomes"),
-        (with_reference, "reference_outcomes"),
-    ] {
+    type Outcomes = fn(&PolicyInput) -> &[f64];
+    let outcome_lists: [(usize, &str, Outcomes); 2] = [
+        (with_estimated, "estimated_outcomes", |p| {
+            &p.estimated_outcomes
+        }),
+        (with_reference, "reference_outcomes", |p| {
+            &p.reference_outcomes
+        }),
+    ];
+    for (count, field, outcomes) in outcome_lists {
         if count > 0 && count < policies.len() {
             let missing = policies
                 .iter()
-                .position(|p| match field {
-                    "estimated_outcomes" => p.estimated_outcomes.is_empty(),
-                    _ => p.reference_outcomes.is_empty(),
-                })
+                .position(|p| outcomes(p).is_empty())
                 .unwrap_or(0);
             return Err(root.index(missing).field(field).error(format!(
                 "per-condition outcomes must be given for every policy or for none; \

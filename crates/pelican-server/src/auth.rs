@@ -59,28 +59,37 @@ impl Tokens {
 
     /// One token per non-empty line; lines starting with `#` are comments.
     pub fn from_file(path: &Path) -> Result<Self, TokenError> {
-        let text = std::fs::read_to_string(path).map_err(|source| TokenError::Read {
-            path: path.display().to_string(),
-            source,
-        })?;
-        let tokens = text
-            .lines()
-            .map(str::trim)
-            .filter(|l| !l.is_empty() && !l.starts_with('#'))
-            .map(str::to_string)
-            .collect();
-        Self::new(tokens, &path.display().to_string())
+        Self::from_sources(Some(path), None)
     }
 
     /// Comma-separated tokens (e.g. from an environment variable).
     pub fn from_list(list: &str, origin: &str) -> Result<Self, TokenError> {
-        let tokens = list
-            .split(',')
-            .map(str::trim)
-            .filter(|t| !t.is_empty())
-            .map(str::to_string)
-            .collect();
-        Self::new(tokens, origin)
+        Self::new(list_tokens(list), origin)
+    }
+
+    /// The tokens of an optional file (one per line, `#` comments) and an optional
+    /// comma-separated list, together.
+    pub fn from_sources(file: Option<&Path>, list: Option<&str>) -> Result<Self, TokenError> {
+        let mut tokens = Vec::new();
+        let mut origins = Vec::new();
+        if let Some(path) = file {
+            let text = std::fs::read_to_string(path).map_err(|source| TokenError::Read {
+                path: path.display().to_string(),
+                source,
+            })?;
+            tokens.extend(
+                text.lines()
+                    .map(str::trim)
+                    .filter(|l| !l.is_empty() && !l.starts_with('#'))
+                    .map(str::to_string),
+            );
+            origins.push(path.display().to_string());
+        }
+        if let Some(list) = list {
+            tokens.extend(list_tokens(list));
+            origins.push("the token list".to_string());
+        }
+        Self::new(tokens, &origins.join(" + "))
     }
 
     pub fn is_empty(&self) -> bool {
@@ -96,6 +105,14 @@ impl Tokens {
         }
         accepted
     }
+}
+
+fn list_tokens(list: &str) -> Vec<String> {
+    list.split(',')
+        .map(str::trim)
+        .filter(|t| !t.is_empty())
+        .map(str::to_string)
+        .collect()
 }
 
 fn constant_time_eq(a: &[u8], b: &[u8]) -> bool {

@@ -123,25 +123,15 @@ pub fn encode(
             rgb8,
         }),
         v1::ImageFormat::Unspecified | v1::ImageFormat::Png => {
+            use image::ImageEncoder;
             let mut out = Vec::new();
             image::codecs::png::PngEncoder::new(&mut out)
-                .write_image_rgb8(&rgb8, width, height)
+                .write_image(&rgb8, width, height, image::ExtendedColorType::Rgb8)
                 .map_err(|e| format!("PNG encoding failed: {e}"))?;
             v1::image::Data::Encoded(out)
         }
     };
     Ok(v1::Image { data: Some(data) })
-}
-
-trait WriteRgb8 {
-    fn write_image_rgb8(self, rgb8: &[u8], width: u32, height: u32) -> image::ImageResult<()>;
-}
-
-impl<W: std::io::Write> WriteRgb8 for image::codecs::png::PngEncoder<W> {
-    fn write_image_rgb8(self, rgb8: &[u8], width: u32, height: u32) -> image::ImageResult<()> {
-        use image::ImageEncoder;
-        self.write_image(rgb8, width, height, image::ExtendedColorType::Rgb8)
-    }
 }
 
 #[cfg(test)]

@@ -96,11 +96,18 @@ fn attach_outcomes(
     outcomes: &OutcomeFile,
     path: &std::path::Path,
 ) -> Result<(), CliError> {
-    let sets = [
-        ("estimate", Some(&outcomes.estimate)),
-        ("reference", outcomes.reference.as_ref()),
+    /// The rate a set of outcomes must agree with, and where the outcomes go.
+    type Slot = fn(&mut PolicyInput) -> (f64, &mut Vec<f64>);
+    type Rows<'a> = Option<&'a Vec<Vec<f64>>>;
+    let sets: [(&str, Rows<'_>, Slot); 2] = [
+        ("estimate", Some(&outcomes.estimate), |p| {
+            (p.estimated_success_rate, &mut p.estimated_outcomes)
+        }),
+        ("reference", outcomes.reference.as_ref(), |p| {
+            (p.reference_success_rate, &mut p.reference_outcomes)
+        }),
     ];
-    for (label, set) in sets {
+    for (label, set, slot) in sets {
         let Some(set) = set else { continue };
         if set.len() != policies.len() {
             return Err(CliError::Input {
@@ -113,11 +120,7 @@ fn attach_outcomes(
             });
         }
         for (i, (policy, row)) in policies.iter_mut().zip(set).enumerate() {
-            let rate = if label == "estimate" {
-                policy.estimated_success_rate
-            } else {
-                policy.reference_success_rate
-            };
+            let (rate, target) = slot(policy);
             if !row.is_empty() {
                 let mean = row.iter().sum::<f64>() / row.len() as f64;
                 if (mean - rate).abs() > RATE_MISMATCH_TOLERANCE {
@@ -129,11 +132,7 @@ fn attach_outcomes(
                     });
                 }
             }
-            if label == "estimate" {
-                policy.estimated_outcomes = row.clone();
-            } else {
-                policy.reference_outcomes = row.clone();
-            }
+            *target = row.clone();
         }
     }
     Ok(())

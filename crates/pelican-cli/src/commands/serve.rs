@@ -39,29 +39,9 @@ pub fn run(args: ServeArgs) -> Result<(), CliError> {
 
 /// Bearer tokens from `--auth-tokens-file` and `PELICAN_AUTH_TOKENS` (comma-separated), merged.
 fn auth_tokens(args: &ServeArgs) -> Result<pelican_server::auth::Tokens, CliError> {
-    use pelican_server::auth::Tokens;
-    let mut all = Vec::new();
-    if let Some(path) = &args.auth_tokens_file {
-        let file = std::fs::read_to_string(path).map_err(|source| CliError::Read {
-            path: path.clone(),
-            source,
-        })?;
-        all.extend(
-            file.lines()
-                .map(str::trim)
-                .filter(|l| !l.is_empty() && !l.starts_with('#'))
-                .map(str::to_string),
-        );
-    }
-    if let Ok(list) = std::env::var("PELICAN_AUTH_TOKENS") {
-        all.extend(
-            list.split(',')
-                .map(str::trim)
-                .filter(|t| !t.is_empty())
-                .map(str::to_string),
-        );
-    }
-    Tokens::new(all, "the configured bearer tokens").map_err(|e| CliError::Auth(e.to_string()))
+    let list = std::env::var("PELICAN_AUTH_TOKENS").ok();
+    pelican_server::auth::Tokens::from_sources(args.auth_tokens_file.as_deref(), list.as_deref())
+        .map_err(|e| CliError::Auth(e.to_string()))
 }
 
 /// Loads the model backends named on the command line.
