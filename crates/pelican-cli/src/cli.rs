@@ -301,12 +301,18 @@ pub enum TrainCommand {
 
 #[derive(Debug, clap::Args)]
 pub struct TrainWorldModelArgs {
-    /// JSON training spec: {"model": DitConfig, "stages": [TrainConfig, ..]}.
+    /// JSON training spec: {"model": DitConfig, "stages": [TrainConfig, ..]}; "model" may be
+    /// {"preset": "cpu_small" | "tiny", ...keys to override}.
     #[arg(long)]
     pub config: PathBuf,
     /// Latent clips (safetensors written by `LatentDataset::save`).
+    #[arg(long, conflicts_with = "episodes", required_unless_present = "episodes")]
+    pub data: Option<PathBuf>,
+    /// Simulator episode folders (`pelican sim generate`): the tokenizer is fitted on them and
+    /// every clip encoded once into `<out>/latents.safetensors`; each stage folder then holds
+    /// the tokenizer and task table and can be served as it is.
     #[arg(long)]
-    pub data: PathBuf,
+    pub episodes: Vec<PathBuf>,
     /// Output folder: one checkpoint folder per stage (`<i>_<stage>/`).
     #[arg(long)]
     pub out: PathBuf,

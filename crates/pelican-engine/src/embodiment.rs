@@ -46,6 +46,11 @@ pub struct ValidTrajectory {
 }
 
 impl ValidTrajectory {
+    /// Rows derived from already validated rows (e.g. by interpolation between them).
+    pub(crate) fn from_checked_rows(native: Vec<Vec<f64>>) -> Self {
+        Self { native }
+    }
+
     pub fn rows(&self) -> &[Vec<f64>] {
         &self.native
     }

@@ -12,6 +12,10 @@
 //! - [`evaluator`]: the VLM evaluator job (report Sec. 4.1) on its own thread.
 //! - [`world_model`]: the world-model rollout job (report Sec. 3.4): render, encode, roll out
 //!   and decode M candidates on the model's own thread, streaming each as it finishes.
+//! - [`imagination`]: imagine-then-judge: world-model rollouts of M candidates scored by the
+//!   evaluator, with an anytime budget; shared by selection and evaluation runs.
+//! - [`selection`]: Best-of-N action selection (report Sec. 4.7): rules, anytime budget and
+//!   the content-addressed cache.
 //! - [`model_version`]: checkpoint identities (SHA-256 over files).
 
 pub mod backend;
@@ -19,8 +23,10 @@ pub mod components;
 pub mod embodiment;
 pub mod error;
 pub mod evaluator;
+pub mod imagination;
 pub mod model_version;
 pub mod ranking;
+pub mod selection;
 pub mod validation;
 pub mod world_model;
 

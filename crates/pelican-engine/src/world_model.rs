@@ -29,6 +29,7 @@ use std::time::{Duration, Instant};
 
 use candle_core::{Device, Tensor};
 use image::RgbImage;
+use pelican_embodiment::chunk::interpolate_chunk;
 use pelican_embodiment::{ActionRows, Camera, Clamp, Robot, UNIFIED_DIM, render_action_video};
 use pelican_models::tokenizer::{VideoTokenizer, load_tokenizer};
 use pelican_models::world_model::flow::DEFAULT_SHIFT;
@@ -39,7 +40,9 @@ use pelican_models::world_model::{TextInput, TextSource, WorldModel, WorldModelE
 use tokio::sync::{mpsc, watch};
 
 use crate::components::Component;
-use crate::embodiment::{CameraInput, Embodiments, TrajectoryInput, ValidTrajectory};
+use crate::embodiment::{
+    CameraInput, Embodiments, MAX_ACTION_ROWS, TrajectoryInput, ValidTrajectory,
+};
 use crate::error::EngineError;
 use crate::model_version::ModelVersion;
 use crate::validation::{FieldPath, ValidationError, check_count};
@@ -162,6 +165,84 @@ impl ValidGenerateRollouts {
     /// Rows per candidate (all candidates have the same count).
     pub fn rows(&self) -> usize {
         self.candidates[0].rows().len()
+    }
+
+    pub fn robot(&self) -> &Robot {
+        &self.robot
+    }
+
+    pub fn camera(&self) -> &Camera {
+        &self.camera
+    }
+
+    pub fn initial_frame(&self) -> &RgbImage {
+        &self.initial_frame
+    }
+
+    pub fn instruction(&self) -> &str {
+        &self.instruction
+    }
+
+    pub fn seed(&self) -> u64 {
+        self.seed
+    }
+
+    /// Candidate rows in the robot's URDF joint order.
+    pub fn candidate_rows(&self) -> impl ExactSizeIterator<Item = &[Vec<f64>]> + '_ {
+        self.candidates.iter().map(|c| c.rows())
+    }
+
+    /// Resamples every candidate to `rows` rows (report Sec. 4.7: a policy's chunk is
+    /// interpolated to the world model's frame count): linear interpolation along the
+    /// polyline from the first row (the current state) through the others, so joint limits
+    /// that held for the given rows hold for the new ones.
+    pub fn resample(self, rows: usize) -> Result<Self, EngineError> {
+        let field = FieldPath::root("interpolate_to");
+        check_count(&field, rows, 2, MAX_ACTION_ROWS)?;
+        let candidates = self
+            .candidates
+            .iter()
+            .enumerate()
+            .map(|(i, c)| {
+                let native = c.rows();
+                interpolate_chunk(&native[0], &native[1..], rows)
+                    .map(ValidTrajectory::from_checked_rows)
+                    .map_err(|e| {
+                        EngineError::Invalid(
+                            FieldPath::root("candidates")
+                                .index(i)
+                                .error(format!("cannot interpolate: {e}")),
+                        )
+                    })
+            })
+            .collect::<Result<Vec<_>, _>>()?;
+        Ok(Self { candidates, ..self })
+    }
+
+    /// Feeds everything that determines the rollouts into `hasher` (content-addressed caches).
+    pub fn fingerprint(&self, hasher: &mut sha2::Sha256) {
+        use sha2::Digest;
+        let (w, h) = self.initial_frame.dimensions();
+        hasher.update(w.to_le_bytes());
+        hasher.update(h.to_le_bytes());
+        hasher.update(self.initial_frame.as_raw());
+        for text in [self.instruction.as_str(), self.robot.name()] {
+            hasher.update((text.len() as u64).to_le_bytes());
+            hasher.update(text.as_bytes());
+        }
+        // Debug formatting of f64 round-trips exactly, so equal specs hash equally.
+        let camera = format!("{:?}", self.camera.spec());
+        hasher.update((camera.len() as u64).to_le_bytes());
+        hasher.update(camera.as_bytes());
+        hasher.update((self.candidates.len() as u64).to_le_bytes());
+        for c in &self.candidates {
+            hasher.update((c.rows().len() as u64).to_le_bytes());
+            for v in c.rows().iter().flatten() {
+                hasher.update(v.to_bits().to_le_bytes());
+            }
+        }
+        hasher.update(self.seed.to_le_bytes());
+        hasher.update(self.sampling_steps.to_le_bytes());
     }
 }
 

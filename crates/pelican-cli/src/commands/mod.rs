@@ -7,6 +7,7 @@ mod rank;
 mod rollout;
 mod serve;
 mod train;
+mod world_model_data;
 
 use crate::cli::{Cli, Command};
 use crate::error::CliError;

@@ -4,7 +4,9 @@
 
 use candle_core::Device;
 use pelican_models::train::{LatentDataset, WorldModelTrainSpec, train_world_model};
+use pelican_models::world_model::{DitConfig, TextSource};
 
+use super::world_model_data;
 use crate::cli::{TrainCommand, TrainWorldModelArgs};
 use crate::error::CliError;
 
@@ -19,13 +21,24 @@ fn world_model(args: TrainWorldModelArgs) -> Result<(), CliError> {
         path: args.config.clone(),
         source,
     })?;
-    let spec: WorldModelTrainSpec = serde_json::from_str(&text).map_err(|e| CliError::Input {
+    let mut spec = parse_spec(&text).map_err(|reason| CliError::Input {
         path: args.config.clone(),
-        reason: format!("expected a training spec {{\"model\":..,\"stages\":[..]}}: {e}"),
+        reason: format!("expected a training spec {{\"model\":..,\"stages\":[..]}}: {reason}"),
     })?;
     let device = Device::Cpu;
-    let data = LatentDataset::load(&args.data, &device).map_err(|e| CliError::Input {
-        path: args.data.clone(),
+    let (data_path, prepared) = match &args.data {
+        Some(path) => (path.clone(), None),
+        None => {
+            let prepared =
+                world_model_data::prepare(&args.episodes, &args.out, spec.model.latent_channels)?;
+            if let TextSource::TaskTable { num_tasks, .. } = &mut spec.model.text {
+                *num_tasks = prepared.tasks.len();
+            }
+            (prepared.latents.clone(), Some(prepared))
+        }
+    };
+    let data = LatentDataset::load(&data_path, &device).map_err(|e| CliError::Input {
+        path: data_path.clone(),
         reason: e.to_string(),
     })?;
     let total: u64 = spec.stages.iter().map(|s| s.steps).sum();
@@ -53,6 +66,14 @@ fn world_model(args: TrainWorldModelArgs) -> Result<(), CliError> {
     })
     .map_err(|e| CliError::Model(e.to_string()))?;
     bar.finish_and_clear();
+    if let Some(prepared) = &prepared {
+        for (i, stage) in spec.stages.iter().enumerate() {
+            let dir = args.out.join(format!("{i}_{}", stage.stage.name()));
+            if dir.join("config.json").exists() {
+                world_model_data::complete_checkpoint(&dir, prepared)?;
+            }
+        }
+    }
     println!(
         "{}",
         serde_json::json!({
@@ -62,4 +83,31 @@ fn world_model(args: TrainWorldModelArgs) -> Result<(), CliError> {
         })
     );
     Ok(())
+}
+
+/// Parses a training spec; `"model": {"preset": "cpu_small" | "tiny", ..}` starts from a preset
+/// and overrides its top-level keys with the others given.
+fn parse_spec(text: &str) -> Result<WorldModelTrainSpec, String> {
+    let mut value: serde_json::Value = serde_json::from_str(text).map_err(|e| e.to_string())?;
+    if let Some(model) = value.get_mut("model")
+        && let Some(preset) = model.get("preset").and_then(|p| p.as_str())
+    {
+        let base = match preset {
+            "cpu_small" => DitConfig::cpu_small(),
+            "tiny" => DitConfig::tiny(),
+            other => {
+                return Err(format!(
+                    "model.preset must be cpu_small or tiny, got {other:?}"
+                ));
+            }
+        };
+        let mut merged = serde_json::to_value(base).map_err(|e| e.to_string())?;
+        if let (Some(target), Some(overrides)) = (merged.as_object_mut(), model.as_object()) {
+            for (key, v) in overrides.iter().filter(|(k, _)| k.as_str() != "preset") {
+                target.insert(key.clone(), v.clone());
+            }
+        }
+        *model = merged;
+    }
+    serde_json::from_value(value).map_err(|e| e.to_string())
 }
