@@ -309,16 +309,19 @@ async fn invalid_rank_requests_name_the_field_and_limit() {
 }
 
 #[tokio::test]
-async fn rpcs_without_backend_answer_unimplemented_naming_the_component() {
+async fn rpcs_without_backend_answer_unavailable_or_unimplemented_naming_the_component() {
     let server = TestServer::start(ServerConfig::default()).await;
     let channel = server.channel().await;
     let status = v1::selection_client::SelectionClient::new(channel.clone())
         .select_action(v1::SelectActionRequest::default())
         .await
         .unwrap_err();
-    assert_eq!(status.code(), Code::Unimplemented);
+    // Selection is built; without both model backends it is unavailable, naming the flags.
+    assert_eq!(status.code(), Code::Unavailable);
     assert!(
-        status.message().contains("Best-of-N selection"),
+        status.message().contains("Best-of-N selection")
+            && status.message().contains("--world-model")
+            && status.message().contains("--evaluator"),
         "{}",
         status.message()
     );

@@ -6,15 +6,15 @@ Each control step, a toy Gaussian policy proposes M candidate action chunks in t
 the observation from its camera and send the chunk to its robot; here the "robot" simply
 reaches the chunk's last configuration and the observation is a synthetic frame.
 
-When the server cannot select (UNIMPLEMENTED: its build has no world model or evaluator;
-UNAVAILABLE: it is down or the component is not loaded; RESOURCE_EXHAUSTED or
+When the server cannot select (UNIMPLEMENTED: its build lacks the component; UNAVAILABLE:
+it is down, or it was started without a world model or evaluator; RESOURCE_EXHAUSTED or
 DEADLINE_EXCEEDED: busy or slow), the runner says so and executes the policy's own first
 sample, the action it would have taken without pelican, so the robot never waits on the
 service. ``--require-selection`` turns that fallback into an error exit.
 
     python examples/policy_runner.py --addr 127.0.0.1:50051 --steps 10 --candidates 8
 
-Exit codes: 0 done (with or without selection), 2 selection required but unimplemented,
+Exit codes: 0 done (with or without selection), 2 selection required but not possible,
 3 server unavailable for ``--max-unavailable`` consecutive steps.
 """
 
@@ -215,36 +215,41 @@ def main(argv: list[str] | None = None) -> int:
                     f"{result.timings.total_ms:.0f} ms{' (cached)' if result.from_cache else ''}",
                     flush=True,
                 )
-            except Unimplemented as error:
-                if args.require_selection:
+            except (Unimplemented, Unavailable) as error:
+                # UNAVAILABLE saying "is not loaded" is permanent for this server, like
+                # UNIMPLEMENTED; any other UNAVAILABLE means the server is down or restarting.
+                server_down = isinstance(error, Unavailable) and "is not loaded" not in error.message
+                if server_down:
+                    unavailable_streak += 1
                     print(
-                        f"error: the server at {args.addr} cannot select actions "
-                        f"(UNIMPLEMENTED): {error.message}",
-                        file=sys.stderr,
+                        f"step {step}: server at {args.addr} UNAVAILABLE ({error.message}); "
+                        "executing the policy's first sample",
+                        flush=True,
                     )
-                    return EXIT_UNIMPLEMENTED
-                report_once(
-                    "unimplemented",
-                    (
-                        f"note: the server at {args.addr} cannot select actions (UNIMPLEMENTED): "
-                        f"{error.message}. Executing the policy's first sample each step instead."
-                    ),
-                )
-                fallback += 1
-            except Unavailable as error:
-                unavailable_streak += 1
-                print(
-                    f"step {step}: server at {args.addr} UNAVAILABLE ({error.message}); "
-                    "executing the policy's first sample",
-                    flush=True,
-                )
-                if unavailable_streak >= args.max_unavailable:
-                    print(
-                        f"error: the server was UNAVAILABLE for {unavailable_streak} consecutive "
-                        f"steps; is `pelican serve --addr {args.addr}` running?",
-                        file=sys.stderr,
+                    if unavailable_streak >= args.max_unavailable:
+                        print(
+                            f"error: the server was UNAVAILABLE for {unavailable_streak} "
+                            f"consecutive steps; is `pelican serve --addr {args.addr}` running?",
+                            file=sys.stderr,
+                        )
+                        return EXIT_UNAVAILABLE
+                else:
+                    code = "UNIMPLEMENTED" if isinstance(error, Unimplemented) else "UNAVAILABLE"
+                    if args.require_selection:
+                        print(
+                            f"error: the server at {args.addr} cannot select actions "
+                            f"({code}): {error.message}",
+                            file=sys.stderr,
+                        )
+                        return EXIT_UNIMPLEMENTED
+                    report_once(
+                        "cannot-select",
+                        (
+                            f"note: the server at {args.addr} cannot select actions ({code}): "
+                            f"{error.message}. Executing the policy's first sample each step "
+                            "instead."
+                        ),
                     )
-                    return EXIT_UNAVAILABLE
                 fallback += 1
             except ResourceExhausted as error:
                 wait = error.retry_after_s or 0.0

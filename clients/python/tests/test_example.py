@@ -55,11 +55,12 @@ def test_default_camera_is_a_proper_rigid_transform():
     assert origin[2] == 1.2 and origin[1] > 0
 
 
-def test_runner_falls_back_when_selection_is_unimplemented(server):
+def test_runner_falls_back_when_the_server_cannot_select(server):
+    # The test server runs without model backends: selection is not loaded.
     done = run("--addr", server.target, "--steps", "3", "--candidates", "4")
     assert done.returncode == 0, done.stderr
-    assert "UNIMPLEMENTED" in done.stdout
-    assert "Best-of-N selection engine" in done.stdout
+    assert "cannot select actions (UNAVAILABLE)" in done.stdout
+    assert "Best-of-N selection engine is not loaded" in done.stdout
     assert done.stdout.count("cannot select actions") == 1  # said once, not every step
     assert "done: 3 steps, 0 selected by the server, 3 policy fallbacks" in done.stdout
 
@@ -67,7 +68,7 @@ def test_runner_falls_back_when_selection_is_unimplemented(server):
 def test_runner_can_require_selection(server):
     done = run("--addr", server.target, "--require-selection")
     assert done.returncode == 2
-    assert "cannot select actions (UNIMPLEMENTED)" in done.stderr
+    assert "cannot select actions (UNAVAILABLE)" in done.stderr
 
 
 def test_runner_gives_up_on_an_unavailable_server():

@@ -46,13 +46,6 @@ def test_health_reports_loaded_components(client):
     "call, method, component",
     [
         (
-            lambda c: c.select_action(
-                OBSERVATION, "stack the cube", "franka_panda", CAMERA, CHUNKS
-            ),
-            "pelican.v1.Selection/SelectAction",
-            "Best-of-N selection engine",
-        ),
-        (
             lambda c: c.start_evaluation(suite_name="demo"),
             "pelican.v1.Evaluation/StartEvaluation",
             "evaluation-run engine",
@@ -102,6 +95,15 @@ def test_generate_rollouts_without_world_model_is_unavailable(client):
     assert caught.value.method == "pelican.v1.Rollouts/GenerateRollouts"
     assert "world model backend is not loaded" in caught.value.message
     assert "--world-model" in caught.value.message
+
+
+def test_select_action_without_models_is_unavailable(client):
+    with pytest.raises(Unavailable) as caught:
+        client.select_action(OBSERVATION, "stack the cube", "franka_panda", CAMERA, CHUNKS)
+    assert caught.value.code == grpc.StatusCode.UNAVAILABLE
+    assert caught.value.method == "pelican.v1.Selection/SelectAction"
+    assert "Best-of-N selection engine is not loaded" in caught.value.message
+    assert "--world-model" in caught.value.message and "--evaluator" in caught.value.message
 
 
 def test_deadline_exceeded(client):

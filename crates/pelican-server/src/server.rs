@@ -14,8 +14,8 @@ use crate::config::ServerConfig;
 use crate::services::embodiments::EmbodimentsService;
 use crate::services::evaluation::EvaluationService;
 use crate::services::evaluator::EvaluatorService;
-use crate::services::pending::PendingSelection;
 use crate::services::rollouts::RolloutsService;
+use crate::services::selection::SelectionService;
 
 /// The loaded backends a server serves. Absent ones make their services NOT_SERVING and their
 /// RPCs UNAVAILABLE with the flag that would load them.
@@ -24,6 +24,19 @@ pub struct Backends {
     pub evaluator: Option<pelican_engine::evaluator::EvaluatorHandle>,
     pub embodiments: Option<pelican_engine::embodiment::Embodiments>,
     pub world_model: Option<pelican_engine::world_model::WorldModelHandle>,
+}
+
+impl Backends {
+    /// World model and evaluator together, when both are loaded (selection and runs need both).
+    pub fn imagination(&self) -> Option<pelican_engine::imagination::Imagination> {
+        match (&self.world_model, &self.evaluator) {
+            (Some(w), Some(e)) => Some(pelican_engine::imagination::Imagination::new(
+                w.clone(),
+                e.clone(),
+            )),
+            _ => None,
+        }
+    }
 }
 
 /// Failures to start or run the server.
@@ -102,8 +115,23 @@ pub async fn serve(
         }
         None => set_not_serving::<EvaluatorServer>(&health_reporter).await,
     }
-    set_not_serving::<v1::selection_server::SelectionServer<PendingSelection>>(&health_reporter)
-        .await;
+    type SelectionServer = v1::selection_server::SelectionServer<SelectionService>;
+    let selector = backends.imagination().map(|imagination| {
+        pelican_engine::selection::Selector::new(
+            imagination,
+            std::sync::Arc::new(pelican_engine::selection::SelectionCache::default()),
+        )
+    });
+    match &selector {
+        Some(selector) => {
+            health_reporter.set_serving::<SelectionServer>().await;
+            follow_health::<SelectionServer>(
+                health_reporter.clone(),
+                selector.imagination().world_model().health(),
+            );
+        }
+        None => set_not_serving::<SelectionServer>(&health_reporter).await,
+    }
 
     let reflection = tonic_reflection::server::Builder::configure()
         .register_encoded_file_descriptor_set(pelican_proto::FILE_DESCRIPTOR_SET)
@@ -148,9 +176,12 @@ pub async fn serve(
             .max_encoding_message_size(limit),
         )
         .add_service(
-            v1::selection_server::SelectionServer::new(PendingSelection)
-                .max_decoding_message_size(limit)
-                .max_encoding_message_size(limit),
+            v1::selection_server::SelectionServer::new(SelectionService::new(
+                selector,
+                backends.embodiments.clone(),
+            ))
+            .max_decoding_message_size(limit)
+            .max_encoding_message_size(limit),
         )
         .serve_with_incoming_shutdown(TcpListenerStream::new(listener), shutdown)
         .await?;

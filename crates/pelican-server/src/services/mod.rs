@@ -6,11 +6,11 @@
 //!   server was started without one).
 //! - [`rollouts`]: `Rollouts.GenerateRollouts` on the world-model backend, streaming each
 //!   candidate as it finishes (UNAVAILABLE without `--world-model DIR` or `--robots DIR`).
-//! - [`pending`]: `Selection`, whose engine is not part of this build yet: its RPC answers
-//!   UNIMPLEMENTED naming the missing component.
+//! - [`selection`]: `Selection.SelectAction`, Best-of-N over both model backends (UNAVAILABLE
+//!   unless the server has a world model and an evaluator).
 
 pub mod embodiments;
 pub mod evaluation;
 pub mod evaluator;
-pub mod pending;
 pub mod rollouts;
+pub mod selection;

@@ -69,45 +69,88 @@ fn rollouts_request(
         format,
         sampling_steps,
     } = request;
-    let format = v1::ImageFormat::try_from(format).map_err(|_| {
-        EngineError::Invalid(
-            FieldPath::root("format").error(format!("unknown ImageFormat {format}")),
-        )
-    })?;
-    let robot_field = FieldPath::root("robot");
-    if robot.len() > MAX_ROBOT_NAME_BYTES {
-        return Err(robot_field
-            .error(format!(
-                "must be at most {MAX_ROBOT_NAME_BYTES} bytes, got {}",
-                robot.len()
-            ))
-            .into());
+    let format = image_format("format", format)?;
+    let input = RolloutsWire {
+        frame_field: "initial_frame",
+        frame: initial_frame,
+        instruction,
+        robot,
+        camera,
+        candidates,
+        seed,
+        sampling_steps,
     }
-    let candidates_field = FieldPath::root("candidates");
-    if candidates.len() > MAX_CANDIDATES {
-        return Err(candidates_field
-            .error(format!(
-                "allows at most {MAX_CANDIDATES} entries, got {}",
-                candidates.len()
-            ))
-            .into());
-    }
-    let frame_field = FieldPath::root("initial_frame");
-    let frame =
-        initial_frame.ok_or_else(|| EngineError::Invalid(frame_field.error("is required")))?;
-    let frame = images::decode(
-        &frame_field,
-        &frame,
-        &mut DecodeBudget::new(images::DEFAULT_DECODED_BUDGET),
-    )?;
-    let frame = image::RgbImage::from_raw(frame.width as u32, frame.height as u32, frame.data)
-        .ok_or_else(|| EngineError::Internal("initial frame buffer size".into()))?;
-    let camera_field = FieldPath::root("camera");
-    let camera = camera.ok_or_else(|| EngineError::Invalid(camera_field.error("is required")))?;
-    let camera = convert::camera(&camera_field, camera)?;
-    let valid = ValidGenerateRollouts::new(
-        embodiments,
-        RolloutsInput {
+    .decode()?;
+    Ok((ValidGenerateRollouts::new(embodiments, input)?, format))
+}
+
+/// A wire image format, refusing unknown values.
+pub(crate) fn image_format(field: &str, value: i32) -> Result<v1::ImageFormat, EngineError> {
+    v1::ImageFormat::try_from(value).map_err(|_| {
+        EngineError::Invalid(FieldPath::root(field).error(format!("unknown ImageFormat {value}")))
+    })
+}
+
+/// The rollout part of a request as it came off the wire (GenerateRollouts and SelectAction
+/// share it; only the frame's field name differs).
+pub(crate) struct RolloutsWire {
+    pub frame_field: &'static str,
+    pub frame: Option<v1::Image>,
+    pub instruction: String,
+    pub robot: String,
+    pub camera: Option<v1::Camera>,
+    pub candidates: Vec<v1::ActionTrajectory>,
+    pub seed: u64,
+    pub sampling_steps: u32,
+}
+
+impl RolloutsWire {
+    /// Decodes the frame (within the decode budget) and converts the rest; the engine then
+    /// checks robot, camera and trajectories.
+    pub(crate) fn decode(self) -> Result<RolloutsInput, EngineError> {
+        let Self {
+            frame_field,
+            frame,
+            instruction,
+            robot,
+            camera,
+            candidates,
+            seed,
+            sampling_steps,
+        } = self;
+        let robot_field = FieldPath::root("robot");
+        if robot.len() > MAX_ROBOT_NAME_BYTES {
+            return Err(robot_field
+                .error(format!(
+                    "must be at most {MAX_ROBOT_NAME_BYTES} bytes, got {}",
+                    robot.len()
+                ))
+                .into());
+        }
+        let candidates_field = FieldPath::root("candidates");
+        if candidates.len() > MAX_CANDIDATES {
+            return Err(candidates_field
+                .error(format!(
+                    "allows at most {MAX_CANDIDATES} entries, got {}",
+                    candidates.len()
+                ))
+                .into());
+        }
+        let frame_field = FieldPath::root(frame_field);
+        let frame =
+            frame.ok_or_else(|| EngineError::Invalid(frame_field.error("is required")))?;
+        let frame = images::decode(
+            &frame_field,
+            &frame,
+            &mut DecodeBudget::new(images::DEFAULT_DECODED_BUDGET),
+        )?;
+        let frame = image::RgbImage::from_raw(frame.width as u32, frame.height as u32, frame.data)
+            .ok_or_else(|| EngineError::Internal("initial frame buffer size".into()))?;
+        let camera_field = FieldPath::root("camera");
+        let camera =
+            camera.ok_or_else(|| EngineError::Invalid(camera_field.error("is required")))?;
+        let camera = convert::camera(&camera_field, camera)?;
+        Ok(RolloutsInput {
             initial_frame: frame,
             instruction,
             robot,
@@ -115,9 +158,8 @@ fn rollouts_request(
             candidates: candidates.into_iter().map(convert::trajectory).collect(),
             seed,
             sampling_steps,
-        },
-    )?;
-    Ok((valid, format))
+        })
+    }
 }
 
 fn candidate_message(
