@@ -63,7 +63,7 @@ class ServerProcess:
         for _ in range(attempts):
             self.port = free_port()
             self.process = subprocess.Popen(
-                [str(self.binary), "serve", "--addr", self.target],
+                [str(self.binary), "serve", "--no-default-models", "--addr", self.target],
                 stdout=self.log,
                 stderr=subprocess.STDOUT,
                 stdin=subprocess.DEVNULL,

@@ -144,6 +144,14 @@ pub struct ServeArgs {
     /// Most candidates per world-model network batch.
     #[arg(long, default_value_t = 8)]
     pub world_model_batch: usize,
+    /// Folder of the embedded default models (`world_model/`, `evaluator/`, optional
+    /// `evaluator_lora/`), loaded for every model flag not given. Default: `./models/demo` when
+    /// it exists, else the demo models of this source tree.
+    #[arg(long, env = "PELICAN_MODELS")]
+    pub models: Option<PathBuf>,
+    /// Load no default models: only what --evaluator / --world-model name.
+    #[arg(long, conflicts_with = "models")]
+    pub no_default_models: bool,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]

@@ -1,6 +1,7 @@
 //! One module per subcommand.
 
 mod calibrate;
+mod demo_models;
 mod embodiment;
 mod evaluator;
 mod rank;

@@ -44,15 +44,29 @@ fn auth_tokens(args: &ServeArgs) -> Result<pelican_server::auth::Tokens, CliErro
         .map_err(|e| CliError::Auth(e.to_string()))
 }
 
-/// Loads the model backends named on the command line.
+/// Loads the model backends named on the command line; the embedded default models fill in
+/// every model flag not given (unless `--no-default-models`).
 fn load_backends(args: &ServeArgs) -> Result<Backends, CliError> {
-    let evaluator = match &args.evaluator {
-        Some(model_dir) => Some(EvaluatorHandle::load(
-            &EvaluatorPaths {
-                model_dir: model_dir.clone(),
-                adapter_dir: args.evaluator_adapter.clone(),
-                heads_dir: args.evaluator_heads.clone(),
-            },
+    let defaults = (!args.no_default_models)
+        .then(|| super::demo_models::DemoModels::find(args.models.as_deref()))
+        .flatten();
+    let evaluator_paths = match (&args.evaluator, &defaults) {
+        (Some(model_dir), _) => Some(EvaluatorPaths {
+            model_dir: model_dir.clone(),
+            adapter_dir: args.evaluator_adapter.clone(),
+            heads_dir: args.evaluator_heads.clone(),
+        }),
+        (None, Some(demo)) => demo.evaluator_paths(),
+        (None, None) => None,
+    };
+    let world_model_dir = match (&args.world_model, &defaults) {
+        (Some(dir), _) => Some(dir.clone()),
+        (None, Some(demo)) => demo.world_model_dir(),
+        (None, None) => None,
+    };
+    let evaluator = match &evaluator_paths {
+        Some(paths) => Some(EvaluatorHandle::load(
+            paths,
             &EvaluatorQueueConfig {
                 capacity: args.evaluator_queue,
                 max_batch: args.evaluator_batch,
@@ -62,7 +76,7 @@ fn load_backends(args: &ServeArgs) -> Result<Backends, CliError> {
     };
     let robots = super::embodiment::robots_dir(args.robots.as_deref());
     let embodiments = Some(pelican_engine::embodiment::Embodiments::load(&robots)?);
-    let world_model = match &args.world_model {
+    let world_model = match &world_model_dir {
         Some(dir) => Some(WorldModelHandle::load(
             dir,
             &WorldModelQueueConfig {
