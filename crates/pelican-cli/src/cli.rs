@@ -35,9 +35,64 @@ pub enum Command {
     /// Train models.
     #[command(subcommand)]
     Train(TrainCommand),
+    /// The built-in reference world: generate episode datasets, measure policies.
+    #[command(subcommand)]
+    Sim(SimCommand),
     /// Run the Qwen3-VL evaluator directly.
     #[command(subcommand)]
     Evaluator(EvaluatorCommand),
+}
+
+#[derive(Debug, Subcommand)]
+pub enum SimCommand {
+    /// Write an episode dataset (format pelican-sim/episodes-v1) of a reference-world task.
+    Generate(SimGenerateArgs),
+    /// True success rate of every built-in policy on a seed split, as JSON.
+    Policies(SimPoliciesArgs),
+}
+
+#[derive(Debug, clap::Args)]
+pub struct SimGenerateArgs {
+    /// Task: pick_place, lift, stack or bimanual_lift.
+    #[arg(long, default_value = "pick_place")]
+    pub task: String,
+    /// Number of episodes.
+    #[arg(long)]
+    pub episodes: usize,
+    /// Seed split: train, validation or test.
+    #[arg(long, default_value = "train")]
+    pub split: String,
+    /// Index within the split of the first episode's seed.
+    #[arg(long, default_value_t = 0)]
+    pub seed_offset: u64,
+    /// Output folder (must not hold a dataset yet).
+    #[arg(long)]
+    pub out: PathBuf,
+    /// One policy (ckpt_1..ckpt_5, candidate_sampler, near_miss) or `all` (round-robin mix).
+    #[arg(long, default_value = "all")]
+    pub policy: String,
+    /// Frame width (default: the camera's, 64).
+    #[arg(long)]
+    pub width: Option<u32>,
+    /// Frame height (default: the camera's, 64).
+    #[arg(long)]
+    pub height: Option<u32>,
+}
+
+#[derive(Debug, clap::Args)]
+pub struct SimPoliciesArgs {
+    /// Task: pick_place, lift, stack or bimanual_lift.
+    #[arg(long, default_value = "pick_place")]
+    pub task: String,
+    /// Episodes per policy.
+    #[arg(long, default_value_t = 200)]
+    pub episodes: usize,
+    /// Seed split.
+    #[arg(long, default_value = "test")]
+    pub split: String,
+    /// Index within the split of the first seed.
+    #[arg(long, default_value_t = 0)]
+    pub seed_offset: u64,
 }
 
 #[derive(Debug, Subcommand)]

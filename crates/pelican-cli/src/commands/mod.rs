@@ -7,6 +7,7 @@ mod evaluator;
 mod rank;
 mod rollout;
 mod serve;
+mod sim;
 mod train;
 mod world_model_data;
 
@@ -20,6 +21,7 @@ pub fn run(cli: Cli) -> Result<(), CliError> {
         Command::Calibrate(args) => calibrate::run(args),
         Command::Evaluator(command) => evaluator::run(command),
         Command::Train(command) => train::run(command),
+        Command::Sim(command) => sim::run(command),
         Command::Fk(args) => embodiment::fk(args),
         Command::Project(args) => embodiment::project(args),
         Command::Render(args) => embodiment::render(args),
