@@ -1,5 +1,8 @@
 //! Helpers shared by the end-to-end tests in `tests/tests/`: a real pelican server on an
-//! ephemeral loopback port, in-process, with a handle that shuts it down gracefully.
+//! ephemeral loopback port, in-process, with a handle that shuts it down gracefully, and the
+//! tiny model [`fixtures`] the model RPCs are tested with.
+
+pub mod fixtures;
 
 use std::net::SocketAddr;
 

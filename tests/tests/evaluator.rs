@@ -2,44 +2,21 @@
 //! forward pass is proven against transformers in pelican-models), called through the
 //! generated client; the RPC's scores equal the library's on the same frames.
 
-use std::path::PathBuf;
-
 use candle_core::{DType, Device};
-use pelican_engine::evaluator::{EvaluatorHandle, EvaluatorPaths, EvaluatorQueueConfig};
-use pelican_models::evaluator::heads::{EvaluatorHeads, ScoreOverrides};
+use pelican_engine::evaluator::{EvaluatorHandle, EvaluatorQueueConfig};
+use pelican_models::evaluator::heads::ScoreOverrides;
 use pelican_models::evaluator::{Checklist, Evaluator, EvaluatorConfig, RgbFrame};
 use pelican_proto::v1;
 use pelican_proto::v1::evaluator_client::EvaluatorClient;
 use pelican_server::{Backends, ServerConfig};
 use pelican_tests::TestServer;
+use pelican_tests::fixtures::{
+    tiny_evaluator_dir, tiny_evaluator_paths as paths, write_tiny_heads as write_heads,
+};
 use tonic::Code;
 use tonic_health::pb::HealthCheckRequest;
 use tonic_health::pb::health_check_response::ServingStatus;
 use tonic_health::pb::health_client::HealthClient;
-
-fn fixture_model() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-        .join("../crates/pelican-models/tests/fixtures/evaluator/tiny_a")
-}
-
-/// Heads with small deterministic weights of the fixture's hidden size (64).
-fn write_heads(dir: &std::path::Path) {
-    let d = 64;
-    let w = |seed: usize, n: usize| -> Vec<f32> {
-        (0..n)
-            .map(|i| (((i * 7 + seed * 13) % 11) as f32 - 5.0) * 0.05)
-            .collect()
-    };
-    EvaluatorHeads::new(
-        d,
-        (w(1, d), 0.1),
-        (w(2, 5 * d), vec![0.0, 0.1, 0.2, -0.1, 0.3]),
-        (w(3, d), -0.2),
-    )
-    .unwrap()
-    .save(dir)
-    .unwrap();
-}
 
 /// A synthetic `frames`-frame video of 40x32 frames: a square that moves right.
 fn video(frames: usize, shade: u8) -> Vec<RgbFrame> {
@@ -73,14 +50,6 @@ fn wire(video: &[RgbFrame]) -> v1::Video {
             })
             .collect(),
         fps: 10.0,
-    }
-}
-
-fn paths(heads: &std::path::Path) -> EvaluatorPaths {
-    EvaluatorPaths {
-        model_dir: fixture_model().join("model"),
-        adapter_dir: Some(fixture_model().join("adapter")),
-        heads_dir: Some(heads.to_path_buf()),
     }
 }
 
@@ -142,8 +111,8 @@ async fn score_rollouts_serves_the_loaded_evaluator() {
 
     // The same frames through the library directly.
     let direct = Evaluator::load(
-        &fixture_model().join("model"),
-        Some(&fixture_model().join("adapter")),
+        &tiny_evaluator_dir().join("model"),
+        Some(&tiny_evaluator_dir().join("adapter")),
         heads.path(),
         EvaluatorConfig::default(),
         DType::F32,

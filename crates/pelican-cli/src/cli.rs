@@ -38,9 +38,64 @@ pub enum Command {
     /// The built-in reference world: generate episode datasets, measure policies.
     #[command(subcommand)]
     Sim(SimCommand),
+    /// The main job on the embedded default: start the server on the demo models (or use
+    /// --server), act as a policy runner against the built-in reference world, and write the
+    /// policy-evaluation, action-selection and test-time-scaling tables to --out.
+    Demo(DemoArgs),
+    /// World-model rollouts of a simulator episode folder's own actions, written as an episode
+    /// folder of generated videos with the simulator's labels (the evaluator's LoRA data).
+    Imagine(ImagineArgs),
     /// Run the Qwen3-VL evaluator directly.
     #[command(subcommand)]
     Evaluator(EvaluatorCommand),
+}
+
+#[derive(Debug, clap::Args)]
+pub struct ImagineArgs {
+    /// Simulator episode folder (`pelican sim generate`).
+    #[arg(long)]
+    pub episodes: PathBuf,
+    /// World-model checkpoint folder.
+    #[arg(long)]
+    pub world_model: PathBuf,
+    /// Output episode folder.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Imagine only the first N episodes.
+    #[arg(long)]
+    pub limit: Option<usize>,
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+}
+
+#[derive(Debug, clap::Args)]
+pub struct DemoArgs {
+    /// Use a running server (e.g. http://127.0.0.1:50051) instead of starting one in-process.
+    #[arg(long)]
+    pub server: Option<String>,
+    /// Demo models folder for the in-process server (default: models/demo).
+    #[arg(long, conflicts_with = "server")]
+    pub models: Option<PathBuf>,
+    /// Output folder of report.md, report.json and the rollout GIFs.
+    #[arg(long, default_value = "reports/demo")]
+    pub out: PathBuf,
+    /// Reference-world task.
+    #[arg(long, default_value = "pick_place")]
+    pub task: String,
+    /// Test conditions per checkpoint for policy evaluation.
+    #[arg(long, default_value_t = 30)]
+    pub conditions: usize,
+    /// Test states for action selection.
+    #[arg(long, default_value_t = 30)]
+    pub states: usize,
+    /// Candidates per state (M).
+    #[arg(long, default_value_t = 10)]
+    pub pool: usize,
+    /// The report's sizes: 100 conditions per checkpoint and 100 selection states.
+    #[arg(long)]
+    pub full: bool,
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
 }
 
 #[derive(Debug, Subcommand)]
@@ -149,7 +204,12 @@ pub struct EvaluatorScoreArgs {
 }
 
 #[derive(Debug, clap::Args)]
+#[command(args_override_self = true)]
 pub struct ServeArgs {
+    /// TOML file of serve settings; its keys are these flags' long names (`addr`,
+    /// `world_model`, `no_default_models = true`, ...); flags given here override it.
+    #[arg(long, value_name = "FILE")]
+    pub config: Option<PathBuf>,
     /// Address to listen on.
     #[arg(long, default_value = "127.0.0.1:50051", env = "PELICAN_ADDR")]
     pub addr: SocketAddr,
@@ -184,6 +244,16 @@ pub struct ServeArgs {
     /// (comma-separated). None configured = no authentication.
     #[arg(long)]
     pub auth_tokens_file: Option<PathBuf>,
+    /// Serve TLS with this PEM certificate chain (leaf first); needs --tls-key.
+    #[arg(long, value_name = "FILE", requires = "tls_key")]
+    pub tls_cert: Option<PathBuf>,
+    /// PEM private key of the --tls-cert leaf (PKCS#8, PKCS#1 or SEC1).
+    #[arg(long, value_name = "FILE", requires = "tls_cert")]
+    pub tls_key: Option<PathBuf>,
+    /// PEM CA certificates of client certificates: with it, every client must present a
+    /// certificate signed by one of them (mutual TLS).
+    #[arg(long, value_name = "FILE", requires = "tls_cert")]
+    pub tls_client_ca: Option<PathBuf>,
     /// Robot registry folder (one sub-folder per robot with `robot.toml` and its URDF).
     /// Default: `./robots` when it exists, else the registry of this source tree.
     #[arg(long, env = "PELICAN_ROBOTS")]
@@ -369,7 +439,11 @@ pub struct TrainWorldModelArgs {
     #[arg(long)]
     pub config: PathBuf,
     /// Latent clips (safetensors written by `LatentDataset::save`).
-    #[arg(long, conflicts_with = "episodes", required_unless_present = "episodes")]
+    #[arg(
+        long,
+        conflicts_with = "episodes",
+        required_unless_present = "episodes"
+    )]
     pub data: Option<PathBuf>,
     /// Simulator episode folders (`pelican sim generate`): the tokenizer is fitted on them and
     /// every clip encoded once into `<out>/latents.safetensors`; each stage folder then holds

@@ -3,6 +3,7 @@
 //! Module map:
 //! - [`cli`]: the clap definition of every subcommand and flag.
 //! - [`commands`]: one module per subcommand (`serve`, `rank`, `calibrate`, `evaluator`).
+//! - [`config_file`]: `serve --config FILE` (TOML keys = serve's flags).
 //! - [`input`]: readers of the JSON files the subcommands take.
 //! - [`output`]: JSON and table rendering.
 //! - [`error`]: [`error::CliError`] and its exit code.
@@ -12,6 +13,7 @@
 
 mod cli;
 mod commands;
+mod config_file;
 mod error;
 mod input;
 mod output;
@@ -19,7 +21,14 @@ mod output;
 use clap::Parser;
 
 fn main() -> std::process::ExitCode {
-    let cli = cli::Cli::parse();
+    let args = match config_file::expand(std::env::args_os().collect()) {
+        Ok(args) => args,
+        Err(error) => {
+            eprintln!("error: {error}");
+            return std::process::ExitCode::from(error.exit_code());
+        }
+    };
+    let cli = cli::Cli::parse_from(args);
     match commands::run(cli) {
         Ok(()) => std::process::ExitCode::SUCCESS,
         Err(error) => {

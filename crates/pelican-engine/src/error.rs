@@ -35,6 +35,10 @@ pub enum EngineError {
     /// A requested object (run, robot, suite) does not exist.
     #[error("{kind} `{name}` not found")]
     NotFound { kind: &'static str, name: String },
+    /// The request is valid but the state it acts on forbids it (e.g. resuming a run with
+    /// other models than it started with, or one that is already running).
+    #[error("{reason}")]
+    FailedPrecondition { reason: String },
     /// A bug or an environment failure; the message is for the operator's logs.
     #[error("internal error: {0}")]
     Internal(String),

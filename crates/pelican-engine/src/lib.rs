@@ -17,6 +17,12 @@
 //! - [`selection`]: Best-of-N action selection (report Sec. 4.7): rules, anytime budget and
 //!   the content-addressed cache.
 //! - [`model_version`]: checkpoint identities (SHA-256 over files).
+//! - [`suite`]: evaluation suites in TOML ([`suite::ValidSuite`]): policies, episode datasets,
+//!   evaluator settings and CI gates, with errors naming the TOML key and the limit.
+//! - [`run_store`]: durable runs and per-item results in SQLite (WAL), so a killed run resumes
+//!   with no lost and no duplicated result.
+//! - [`runs`]: evaluation runs (report Sec. 4.6): plan, judge, runner, statistics, gates,
+//!   reports and the run manager behind the Evaluation RPCs and `pelican eval`.
 
 pub mod backend;
 pub mod components;
@@ -26,7 +32,10 @@ pub mod evaluator;
 pub mod imagination;
 pub mod model_version;
 pub mod ranking;
+pub mod run_store;
+pub mod runs;
 pub mod selection;
+pub mod suite;
 pub mod validation;
 pub mod world_model;
 

@@ -15,6 +15,9 @@ pub struct ServerConfig {
     pub metrics_addr: Option<SocketAddr>,
     /// Bearer tokens every call (except health checks) must present; empty = no auth.
     pub auth_tokens: crate::auth::Tokens,
+    /// TLS on the gRPC port (and mutual TLS when it names a client CA); None = plain text,
+    /// for loopback use or behind a TLS-terminating proxy.
+    pub tls: Option<crate::tls::TlsConfig>,
 }
 
 impl Default for ServerConfig {
@@ -23,6 +26,7 @@ impl Default for ServerConfig {
             max_message_bytes: DEFAULT_MAX_MESSAGE_BYTES,
             metrics_addr: None,
             auth_tokens: crate::auth::Tokens::default(),
+            tls: None,
         }
     }
 }

@@ -14,6 +14,7 @@
 //! - [`deadline`]: the client's `grpc-timeout` as an engine deadline.
 //! - [`observe`]: request metrics and logs shared by every handler.
 //! - [`shutdown`]: SIGINT / SIGTERM as a future.
+//! - [`tls`]: TLS and mutual TLS settings, checked from their PEM files at start-up.
 
 pub mod auth;
 pub mod config;
@@ -25,6 +26,7 @@ pub mod server;
 pub mod services;
 pub mod shutdown;
 pub mod status;
+pub mod tls;
 
 pub use config::ServerConfig;
 pub use server::{Backends, ServerError, serve};

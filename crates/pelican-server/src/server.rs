@@ -48,6 +48,8 @@ pub enum ServerError {
     Metrics { addr: String, reason: String },
     #[error("gRPC transport failed: {0}")]
     Transport(#[from] tonic::transport::Error),
+    #[error(transparent)]
+    Tls(#[from] crate::tls::TlsError),
 }
 
 /// Installs the Prometheus exporter (plain HTTP on its own port, as operators expect for gRPC
@@ -144,7 +146,17 @@ pub async fn serve(
     if !config.auth_tokens.is_empty() {
         tracing::info!(tokens = ?config.auth_tokens, "bearer-token authentication on");
     }
-    Server::builder()
+    let mut builder = Server::builder();
+    if let Some(tls) = &config.tls {
+        tracing::info!(
+            client_certs_required = tls.requires_client_certs(),
+            "TLS on"
+        );
+        builder = builder
+            .tls_config(tls.server_tls_config())
+            .map_err(|e| tls.setup_error(&e))?;
+    }
+    builder
         .layer(crate::auth::AuthLayer::new(config.auth_tokens.clone()))
         .add_service(health_service)
         .add_service(reflection)

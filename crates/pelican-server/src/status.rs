@@ -23,6 +23,7 @@ pub fn to_status(error: EngineError) -> Status {
         EngineError::DeadlineExceeded { .. } => Status::deadline_exceeded(message),
         EngineError::Cancelled { .. } => Status::cancelled(message),
         EngineError::NotFound { .. } => Status::not_found(message),
+        EngineError::FailedPrecondition { .. } => Status::failed_precondition(message),
         EngineError::Internal(detail) => {
             tracing::error!(%detail, "internal error");
             Status::new(Code::Internal, "internal error; see the server log")
@@ -83,6 +84,12 @@ mod tests {
                     name: "x".into(),
                 },
                 Code::NotFound,
+            ),
+            (
+                EngineError::FailedPrecondition {
+                    reason: "run `r1` is already running".into(),
+                },
+                Code::FailedPrecondition,
             ),
             (EngineError::Internal("bug".into()), Code::Internal),
         ];

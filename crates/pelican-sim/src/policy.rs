@@ -476,6 +476,34 @@ fn waypoints(
         .collect()
 }
 
+/// One joint row that puts every effector's TCP at its target (top-down, see [`top_down`])
+/// with its gripper at the given normalised opening, solved by IK warm-started from `seed`
+/// (URDF joint order). `targets` has one (TCP position, opening) per effector of the task.
+pub fn ik_row(task: &Task, seed: &[f64], targets: &[([f64; 3], f64)]) -> Result<Vec<f64>> {
+    let model = task.robot().model();
+    let specs = task.effectors();
+    if targets.len() != specs.len() {
+        return Err(invalid(
+            "targets",
+            format!("one per effector: {} expected, got {}", specs.len(), targets.len()),
+        ));
+    }
+    if let Some((p, _)) = targets.iter().find(|(p, g)| !(p.iter().all(|v| v.is_finite()) && g.is_finite())) {
+        return Err(invalid("targets", format!("must be finite, got {p:?}")));
+    }
+    let options = ik_options(task.robot());
+    let mut q = seed.to_vec();
+    model.check_row(0, &mut q, Clamp::Clamp)?;
+    for (spec, &(target, opening)) in specs.iter().zip(targets) {
+        let sol = solve_ik(model, spec.tcp_link, &pose(task.robot(), target), &q, &options)?;
+        for &a in &spec.arm {
+            q[a] = sol.joints[a];
+        }
+        q[spec.gripper] = spec.joint_value(opening);
+    }
+    Ok(q)
+}
+
 /// Plans the 16 joint rows of a chunk from `state` for `task` with knobs `p`.
 pub fn plan(
     task: &Task,
@@ -494,27 +522,14 @@ pub fn plan(
         .take(specs.len())
         .map(|(e, g)| waypoints(state, e, g, p, rng))
         .collect();
-    let options = ik_options(task.robot());
     let mut prev = state.joints.clone();
     let mut rows = Vec::with_capacity(STEPS);
     for r in 0..STEPS {
-        let mut q = prev.clone();
-        for (e, spec) in specs.iter().enumerate() {
-            let Some(&(target, opening)) = plans.get(e).and_then(|w| w.get(r)) else {
-                continue;
-            };
-            let sol = solve_ik(
-                model,
-                spec.tcp_link,
-                &pose(task.robot(), target),
-                &q,
-                &options,
-            )?;
-            for &a in &spec.arm {
-                q[a] = sol.joints[a];
-            }
-            q[spec.gripper] = spec.joint_value(opening);
-        }
+        let targets: Vec<Waypoint> = plans
+            .iter()
+            .map(|w| w.get(r).copied().unwrap_or(([0.0; 3], 1.0)))
+            .collect();
+        let mut q = ik_row(task, &prev, &targets)?;
         prev.clone_from(&q);
         if p.joint_noise_std > 0.0 {
             for spec in specs {

@@ -38,10 +38,6 @@ impl DemoModels {
         }
     }
 
-    pub fn dir(&self) -> &Path {
-        &self.dir
-    }
-
     /// The world-model checkpoint, when present.
     pub fn world_model_dir(&self) -> Option<PathBuf> {
         let dir = self.dir.join(WORLD_MODEL);

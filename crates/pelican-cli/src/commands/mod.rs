@@ -1,9 +1,11 @@
 //! One module per subcommand.
 
 mod calibrate;
+mod demo;
 mod demo_models;
 mod embodiment;
 mod evaluator;
+mod imagine;
 mod rank;
 mod rollout;
 mod serve;
@@ -22,6 +24,8 @@ pub fn run(cli: Cli) -> Result<(), CliError> {
         Command::Evaluator(command) => evaluator::run(command),
         Command::Train(command) => train::run(command),
         Command::Sim(command) => sim::run(command),
+        Command::Demo(args) => demo::run(args),
+        Command::Imagine(args) => imagine::run(args),
         Command::Fk(args) => embodiment::fk(args),
         Command::Project(args) => embodiment::project(args),
         Command::Render(args) => embodiment::render(args),

@@ -9,6 +9,8 @@ use crate::error::CliError;
 
 pub fn run(args: ServeArgs) -> Result<(), CliError> {
     init_logging(args.log_format);
+    // TLS files first: a bad path should fail before minutes of model loading.
+    let tls = tls_config(&args)?;
     let backends = load_backends(&args)?;
     let runtime = tokio::runtime::Builder::new_multi_thread()
         .enable_all()
@@ -25,6 +27,7 @@ pub fn run(args: ServeArgs) -> Result<(), CliError> {
             max_message_bytes: args.max_message_bytes,
             metrics_addr: args.metrics_addr,
             auth_tokens: auth_tokens(&args)?,
+            tls,
         };
         pelican_server::serve(
             config,
@@ -42,6 +45,55 @@ fn auth_tokens(args: &ServeArgs) -> Result<pelican_server::auth::Tokens, CliErro
     let list = std::env::var("PELICAN_AUTH_TOKENS").ok();
     pelican_server::auth::Tokens::from_sources(args.auth_tokens_file.as_deref(), list.as_deref())
         .map_err(|e| CliError::Auth(e.to_string()))
+}
+
+/// `--tls-cert`, `--tls-key` and `--tls-client-ca`, read and checked.
+fn tls_config(args: &ServeArgs) -> Result<Option<pelican_server::tls::TlsConfig>, CliError> {
+    let (Some(cert_chain), Some(key)) = (&args.tls_cert, &args.tls_key) else {
+        return Ok(None);
+    };
+    let files = pelican_server::tls::TlsFiles {
+        cert_chain: cert_chain.clone(),
+        key: key.clone(),
+        client_ca: args.tls_client_ca.clone(),
+    };
+    let tls =
+        pelican_server::tls::TlsConfig::load(&files).map_err(pelican_server::ServerError::from)?;
+    Ok(Some(tls))
+}
+
+/// The embedded default models with the bundled robot registry and default queue settings;
+/// an error naming the folder and how to make it when a model is missing.
+pub fn default_backends(models: Option<&std::path::Path>) -> Result<Backends, CliError> {
+    let demo = super::demo_models::DemoModels::find(models);
+    let missing = |what: &str| CliError::Input {
+        path: models
+            .map(|p| p.to_path_buf())
+            .unwrap_or_else(super::demo_models::bundled_models_dir),
+        reason: format!(
+            "holds no {what}; train the demo models with `bash models/demo/train.sh` or pass --server"
+        ),
+    };
+    let demo = demo.ok_or_else(|| missing("demo models"))?;
+    let evaluator = demo
+        .evaluator_paths()
+        .ok_or_else(|| missing("evaluator/"))?;
+    let world_model = demo
+        .world_model_dir()
+        .ok_or_else(|| missing("world_model/"))?;
+    Ok(Backends {
+        evaluator: Some(EvaluatorHandle::load(
+            &evaluator,
+            &EvaluatorQueueConfig::default(),
+        )?),
+        embodiments: Some(pelican_engine::embodiment::Embodiments::load(
+            &super::embodiment::robots_dir(None),
+        )?),
+        world_model: Some(WorldModelHandle::load(
+            &world_model,
+            &WorldModelQueueConfig::default(),
+        )?),
+    })
 }
 
 /// Loads the model backends named on the command line; the embedded default models fill in

@@ -1,12 +1,24 @@
 //! Small building blocks shared by the vision and text towers: a linear layer that always runs
 //! as one 2-D GEMM, norms that compute in f32 like transformers does, and weight lookup with
 //! errors that name the missing tensor.
+//!
+//! Training: candle's fused `rms_norm`, `softmax_last_dim` and `rotary_emb::rope` kernels (and
+//! the OpenBLAS GEMM) have no backward pass and silently cut gradients. Every op here therefore
+//! checks whether its operands are part of an autograd graph ([`tracks_grad`]: a `Var` or a
+//! tensor derived from one) and then takes a differentiable composite path. Inference tensors
+//! never track gradients, so inference keeps the fused kernels and its numbers.
 
 use std::collections::HashMap;
 
-use candle_core::{DType, Device, Tensor};
+use candle_core::{D, DType, Device, Tensor};
 
 use super::error::EvaluatorError;
+
+/// Whether `t` takes part in an autograd graph (a `Var`, or computed from one). Such tensors
+/// must avoid candle's forward-only fused kernels.
+pub fn tracks_grad(t: &Tensor) -> bool {
+    t.track_op()
+}
 
 /// All weights of a model, by their safetensors name, already in the compute dtype.
 #[derive(Debug)]
@@ -119,8 +131,9 @@ impl Linear {
 /// f32 directly, bf16 / f16 widened to f32 and the product rounded back (what candle's own
 /// reduced-precision CPU GEMM does internally, only faster). Otherwise candle's GEMM.
 pub fn gemm(a: &Tensor, b: &Tensor) -> candle_core::Result<Tensor> {
+    // The OpenBLAS op is forward-only: operands that train take candle's GEMM.
     #[cfg(feature = "openblas")]
-    if a.device().is_cpu() {
+    if a.device().is_cpu() && !tracks_grad(a) && !tracks_grad(b) {
         if a.dtype() == DType::F32 {
             return super::blas::matmul(a, b);
         }
@@ -133,7 +146,8 @@ pub fn gemm(a: &Tensor, b: &Tensor) -> candle_core::Result<Tensor> {
 }
 
 /// RMSNorm as transformers' `Qwen3VLTextRMSNorm`: accumulated in f32, `x / sqrt(mean(x^2) + eps)
-/// * weight`, run by candle's fused (row-parallel) kernel.
+/// * weight`, run by candle's fused (row-parallel) kernel, or by the composite [`rms_norm`] when
+/// gradients are tracked.
 #[derive(Debug, Clone)]
 pub struct RmsNorm {
     weight: Tensor,
@@ -149,7 +163,71 @@ impl RmsNorm {
     }
 
     pub fn forward(&self, x: &Tensor) -> candle_core::Result<Tensor> {
+        if tracks_grad(x) || tracks_grad(&self.weight) {
+            return rms_norm(x, &self.weight, self.eps);
+        }
         candle_nn::ops::rms_norm(&x.contiguous()?, &self.weight, self.eps as f32)
+    }
+}
+
+/// Differentiable RMSNorm over the last dimension, in f32 like transformers:
+/// `weight * (x / sqrt(mean(x^2) + eps))`.
+pub fn rms_norm(x: &Tensor, weight: &Tensor, eps: f64) -> candle_core::Result<Tensor> {
+    let dtype = x.dtype();
+    let xf = x.to_dtype(DType::F32)?;
+    let ms = xf.sqr()?.mean_keepdim(D::Minus1)?;
+    xf.broadcast_div(&(ms + eps)?.sqrt()?)?
+        .to_dtype(dtype)?
+        .broadcast_mul(weight)
+}
+
+/// Rotate-half rotary embedding of (batch, heads, seq, head_dim) `x` with cos / sin tables of
+/// shape (seq, head_dim / 2) or (batch, seq, head_dim / 2): candle's fused kernel, or the
+/// differentiable [`rope_composite`] when `x` tracks gradients.
+pub fn rope(x: &Tensor, cos: &Tensor, sin: &Tensor) -> candle_core::Result<Tensor> {
+    if tracks_grad(x) {
+        rope_composite(x, cos, sin)
+    } else {
+        candle_nn::rotary_emb::rope(x, cos, sin)
+    }
+}
+
+/// `x * [cos, cos] + rotate_half(x) * [sin, sin]`, built from ops that have a backward pass.
+pub fn rope_composite(x: &Tensor, cos: &Tensor, sin: &Tensor) -> candle_core::Result<Tensor> {
+    let (b, _, s, d) = x.dims4()?;
+    let half = d / 2;
+    let table = |t: &Tensor| -> candle_core::Result<Tensor> {
+        let rows = match t.rank() {
+            2 => t.narrow(0, 0, s)?.unsqueeze(0)?,
+            _ => t.narrow(1, 0, s)?,
+        };
+        let full = Tensor::cat(&[&rows, &rows], D::Minus1)?;
+        let lead = full.dim(0)?;
+        if lead != 1 && lead != b {
+            candle_core::bail!("rope: table batch {lead} differs from {b}");
+        }
+        full.unsqueeze(1)
+    };
+    let x1 = x.narrow(D::Minus1, 0, half)?;
+    let x2 = x.narrow(D::Minus1, half, d - half)?;
+    let rotated = Tensor::cat(&[&x2.neg()?, &x1], D::Minus1)?;
+    x.broadcast_mul(&table(cos)?)? + rotated.broadcast_mul(&table(sin)?)?
+}
+
+/// Softmax over the last dimension: candle's fused kernel for inference; with gradients, the
+/// crate's fused op with an analytic backward when the world-model ops are built, else
+/// candle's composite softmax.
+fn softmax_last_dim(x: &Tensor) -> candle_core::Result<Tensor> {
+    if !tracks_grad(x) {
+        return candle_nn::ops::softmax_last_dim(x);
+    }
+    #[cfg(feature = "world-model")]
+    {
+        crate::ops::fused::softmax_last_dim(x)
+    }
+    #[cfg(not(feature = "world-model"))]
+    {
+        candle_nn::ops::softmax(x, D::Minus1)
     }
 }
 
@@ -199,6 +277,6 @@ pub fn attention(
         Some(m) => scores.broadcast_add(m)?,
         None => scores,
     };
-    let probs = candle_nn::ops::softmax_last_dim(&scores)?.to_dtype(v.dtype())?;
+    let probs = softmax_last_dim(&scores)?.to_dtype(v.dtype())?;
     probs.matmul(v)
 }

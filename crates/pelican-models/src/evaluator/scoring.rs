@@ -185,20 +185,13 @@ impl Evaluator {
         instruction: &str,
         checklist: &Checklist,
     ) -> Result<ProcessedPrompt, EvaluatorError> {
-        let indices = sample_indices(frames.len(), self.config.num_frames)?;
-        let clip = VideoClip {
-            frames: indices.iter().map(|&i| frames[i].clone()).collect(),
-            frame_indices: indices,
-            fps: self.config.video_fps,
-        };
-        let msg = Message {
-            role: "user".into(),
-            content: Content::Parts(vec![
-                Part::Text(prompt_text(instruction, checklist)),
-                Part::Video(clip),
-            ]),
-        };
-        self.processor.process(&[msg])
+        build_prompt(
+            &self.processor,
+            &self.config,
+            frames,
+            instruction,
+            checklist,
+        )
     }
 
     /// Final hidden state of the last prompt token of every video, (videos, hidden) in f32.
@@ -219,72 +212,14 @@ impl Evaluator {
             .collect::<Result<Vec<_>, _>>()?;
         let mut out = Vec::with_capacity(prompts.len());
         for batch in prompts.chunks(self.config.max_batch) {
-            out.push(self.batch_last_hidden(batch, share_prefix)?);
+            out.push(batch_last_hidden(
+                &self.model,
+                &self.processor,
+                batch,
+                share_prefix,
+            )?);
         }
         Ok(Tensor::cat(&out, 0)?.to_dtype(DType::F32)?)
-    }
-
-    fn batch_last_hidden(
-        &self,
-        batch: &[ProcessedPrompt],
-        share_prefix: bool,
-    ) -> Result<Tensor, EvaluatorError> {
-        let device = self.model.device();
-        let lens: Vec<usize> = batch.iter().map(|p| p.input_ids.len()).collect();
-        let max_len = lens.iter().copied().max().unwrap_or(0);
-        let pad = self.processor.token_id("<|endoftext|>")?;
-        let rows: Vec<Vec<u32>> = batch
-            .iter()
-            .map(|p| {
-                let mut r = p.input_ids.clone();
-                r.resize(max_len, pad);
-                r
-            })
-            .collect();
-        let cat_pixels = |get: &dyn Fn(&ProcessedPrompt) -> &Vec<f32>| -> Result<Option<Tensor>, EvaluatorError> {
-            let all: Vec<f32> = batch.iter().flat_map(|p| get(p).iter().copied()).collect();
-            if all.is_empty() {
-                return Ok(None);
-            }
-            let d = batch[0].patch_dim;
-            let n = all.len() / d;
-            Ok(Some(Tensor::from_vec(all, (n, d), device)?))
-        };
-        let inputs = ModelInputs {
-            input_ids: rows,
-            pixel_values: cat_pixels(&|p| &p.pixel_values)?,
-            image_grid_thw: batch
-                .iter()
-                .flat_map(|p| p.image_grid_thw.iter().copied())
-                .collect(),
-            pixel_values_videos: cat_pixels(&|p| &p.pixel_values_videos)?,
-            video_grid_thw: batch
-                .iter()
-                .flat_map(|p| p.video_grid_thw.iter().copied())
-                .collect(),
-        };
-        let prefix = if share_prefix && batch.len() > 1 {
-            shared_text_prefix(
-                &inputs.input_ids,
-                self.model.config().image_token_id,
-                self.model.config().video_token_id,
-            )
-        } else {
-            0
-        };
-        let shortest = lens.iter().copied().min().unwrap_or(0);
-        // every row's last prompt token must lie after the shared prefix
-        let (hidden, offset) = if prefix > 0 && prefix < shortest {
-            (self.model.forward_with_prefix(&inputs, prefix)?, prefix)
-        } else {
-            (self.model.forward(&inputs)?, 0)
-        };
-        let rows = lens
-            .iter()
-            .enumerate()
-            .map(|(b, &len)| hidden.i((b, len - 1 - offset)))
-            .collect::<Result<Vec<_>, _>>()?;
-        Ok(Tensor::stack(&rows, 0)?)
     }
 
     /// Scores every video: q, p, a from the heads, u and z from the utility settings with
@@ -309,6 +244,102 @@ impl Evaluator {
         self.heads.apply(hidden)
     }
 }
+
+/// The processed prompt of one video exactly as the evaluator scores it: `num_frames` frames
+/// sampled uniformly (both endpoints), [`prompt_text`] then the video in one user turn, the chat
+/// template with the generation prompt. Training builds its samples with this same function so
+/// that training and serving see one input format.
+pub fn build_prompt(
+    processor: &Qwen3VlProcessor,
+    config: &EvaluatorConfig,
+    frames: &[RgbFrame],
+    instruction: &str,
+    checklist: &Checklist,
+) -> Result<ProcessedPrompt, EvaluatorError> {
+    let indices = sample_indices(frames.len(), config.num_frames)?;
+    let clip = VideoClip {
+        frames: indices.iter().map(|&i| frames[i].clone()).collect(),
+        frame_indices: indices,
+        fps: config.video_fps,
+    };
+    let msg = Message {
+        role: "user".into(),
+        content: Content::Parts(vec![
+            Part::Text(prompt_text(instruction, checklist)),
+            Part::Video(clip),
+        ]),
+    };
+    processor.process(&[msg])
+}
+
+/// Final hidden state of the last prompt token of every prompt of one batch, (prompts, hidden)
+/// in the model's dtype: rows padded on the right with `<|endoftext|>`, pixels concatenated,
+/// and with `share_prefix` the text prefix common to all rows run once. Shared by
+/// [`Evaluator`] and training, so a trained model is scored by the very forward it learnt with.
+pub fn batch_last_hidden(
+    model: &Qwen3VlModel,
+    processor: &Qwen3VlProcessor,
+    batch: &[ProcessedPrompt],
+    share_prefix: bool,
+) -> Result<Tensor, EvaluatorError> {
+    let device = model.device();
+    let lens: Vec<usize> = batch.iter().map(|p| p.input_ids.len()).collect();
+    let max_len = lens.iter().copied().max().unwrap_or(0);
+    let pad = processor.token_id("<|endoftext|>")?;
+    let rows: Vec<Vec<u32>> = batch
+        .iter()
+        .map(|p| {
+            let mut r = p.input_ids.clone();
+            r.resize(max_len, pad);
+            r
+        })
+        .collect();
+    let cat_pixels = |get: &dyn Fn(&ProcessedPrompt) -> &Vec<f32>| -> Result<Option<Tensor>, EvaluatorError> {
+        let all: Vec<f32> = batch.iter().flat_map(|p| get(p).iter().copied()).collect();
+        if all.is_empty() {
+            return Ok(None);
+        }
+        let d = batch[0].patch_dim;
+        let n = all.len() / d;
+        Ok(Some(Tensor::from_vec(all, (n, d), device)?))
+    };
+    let inputs = ModelInputs {
+        input_ids: rows,
+        pixel_values: cat_pixels(&|p| &p.pixel_values)?,
+        image_grid_thw: batch
+            .iter()
+            .flat_map(|p| p.image_grid_thw.iter().copied())
+            .collect(),
+        pixel_values_videos: cat_pixels(&|p| &p.pixel_values_videos)?,
+        video_grid_thw: batch
+            .iter()
+            .flat_map(|p| p.video_grid_thw.iter().copied())
+            .collect(),
+    };
+    let prefix = if share_prefix && batch.len() > 1 {
+        shared_text_prefix(
+            &inputs.input_ids,
+            model.config().image_token_id,
+            model.config().video_token_id,
+        )
+    } else {
+        0
+    };
+    let shortest = lens.iter().copied().min().unwrap_or(0);
+    // every row's last prompt token must lie after the shared prefix
+    let (hidden, offset) = if prefix > 0 && prefix < shortest {
+        (model.forward_with_prefix(&inputs, prefix)?, prefix)
+    } else {
+        (model.forward(&inputs)?, 0)
+    };
+    let rows = lens
+        .iter()
+        .enumerate()
+        .map(|(b, &len)| hidden.i((b, len - 1 - offset)))
+        .collect::<Result<Vec<_>, _>>()?;
+    Ok(Tensor::stack(&rows, 0)?)
+}
+
 
 /// Length of the longest common prefix of all rows that holds no visual placeholder: it ends
 /// at the first token where rows differ or where a row has an image / video token.

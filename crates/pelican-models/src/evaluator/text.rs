@@ -8,7 +8,7 @@ use candle_core::{DType, Device, Tensor};
 
 use super::config::TextConfig;
 use super::error::EvaluatorError;
-use super::layers::{Linear, RmsNorm, Weights, attention};
+use super::layers::{Linear, RmsNorm, Weights, attention, rope};
 
 #[derive(Debug)]
 struct DecoderLayer {
@@ -174,7 +174,7 @@ impl Rope {
 
     /// Rotates (batch, heads, seq, head_dim) queries or keys (rotate-half convention).
     fn apply(&self, x: &Tensor) -> candle_core::Result<Tensor> {
-        candle_nn::rotary_emb::rope(x, &self.cos, &self.sin)
+        rope(x, &self.cos, &self.sin)
     }
 }
 

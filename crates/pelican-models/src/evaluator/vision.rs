@@ -11,7 +11,7 @@ use candle_core::{DType, Device, Tensor};
 
 use super::config::VisionConfig;
 use super::error::EvaluatorError;
-use super::layers::{LayerNorm, Linear, Weights, attention, gemm};
+use super::layers::{LayerNorm, Linear, Weights, attention, gemm, rope};
 
 /// Grid of one image or video in patches: (temporal, height, width).
 pub type GridThw = [usize; 3];
@@ -100,7 +100,7 @@ impl VisionBlock {
                 .contiguous()?;
             let dtype = t.dtype();
             let t = t.to_dtype(DType::F32)?.unsqueeze(0)?;
-            candle_nn::rotary_emb::rope(&t, cos, sin)?
+            rope(&t, cos, sin)?
                 .squeeze(0)?
                 .to_dtype(dtype)
         };

@@ -10,6 +10,8 @@
 
 pub mod checkpoint;
 pub mod data;
+#[cfg(feature = "evaluator")]
+pub mod evaluator;
 pub mod ema;
 pub mod optim;
 pub mod trainer;

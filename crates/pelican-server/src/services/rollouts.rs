@@ -137,8 +137,7 @@ impl RolloutsWire {
                 .into());
         }
         let frame_field = FieldPath::root(frame_field);
-        let frame =
-            frame.ok_or_else(|| EngineError::Invalid(frame_field.error("is required")))?;
+        let frame = frame.ok_or_else(|| EngineError::Invalid(frame_field.error("is required")))?;
         let frame = images::decode(
             &frame_field,
             &frame,

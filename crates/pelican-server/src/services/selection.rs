@@ -56,7 +56,9 @@ fn rule(rule: Option<v1::SelectionRule>) -> SelectionRule {
         Some(v1::selection_rule::Rule::Softmax(v1::Softmax { temperature })) => {
             SelectionRule::Softmax { temperature }
         }
-        Some(v1::selection_rule::Rule::TopK(v1::TopK { k })) => SelectionRule::TopK { k: k as usize },
+        Some(v1::selection_rule::Rule::TopK(v1::TopK { k })) => {
+            SelectionRule::TopK { k: k as usize }
+        }
     }
 }
 
@@ -105,7 +107,13 @@ fn select_request(
     }
     .decode()?;
     let rollouts = ValidGenerateRollouts::new(embodiments, input)?;
-    let valid = ValidSelectAction::new(rollouts, settings, rule(wire_rule), budget_ms, interpolate_to)?;
+    let valid = ValidSelectAction::new(
+        rollouts,
+        settings,
+        rule(wire_rule),
+        budget_ms,
+        interpolate_to,
+    )?;
     Ok((
         valid,
         ResponseOptions {
@@ -134,9 +142,9 @@ fn response(
         })
         .collect();
     for c in &judged.candidates {
-        let slot = candidates
-            .get_mut(c.index)
-            .ok_or_else(|| EngineError::Internal(format!("candidate index {} out of range", c.index)))?;
+        let slot = candidates.get_mut(c.index).ok_or_else(|| {
+            EngineError::Internal(format!("candidate index {} out of range", c.index))
+        })?;
         slot.finished = true;
         slot.scores = Some(convert::scores(&c.score));
         if options.return_frames {
@@ -144,8 +152,13 @@ fn response(
                 .frames
                 .iter()
                 .map(|f| {
-                    images::encode(f.width(), f.height(), f.as_raw().clone(), options.frame_format)
-                        .map_err(EngineError::Internal)
+                    images::encode(
+                        f.width(),
+                        f.height(),
+                        f.as_raw().clone(),
+                        options.frame_format,
+                    )
+                    .map_err(EngineError::Internal)
                 })
                 .collect::<Result<_, _>>()?;
         }

@@ -1,0 +1,296 @@
+//! `pelican demo`: the main job on the embedded default. Starts the server on the demo models
+//! in-process (or uses `--server ADDR`), then acts as a policy runner over gRPC against the
+//! built-in reference world, and writes what it measured to `reports/demo/`:
+//! - policy evaluation of the five demo checkpoints (report Sec. 4.6's table),
+//! - evaluator validation and world-model fidelity on the same clips,
+//! - Best-of-N action selection (Sec. 4.7's table) and test-time scaling against M.
+//!
+//! Module map: [`world`] (the reference world as the demo uses it), [`policy_eval`],
+//! [`selection`], [`tables`] (statistics and Markdown), [`wire`] (message conversions).
+
+mod policy_eval;
+mod selection;
+mod tables;
+mod wire;
+mod world;
+
+use std::path::{Path, PathBuf};
+
+use pelican_proto::v1;
+use serde::Serialize;
+use tonic::transport::Channel;
+
+use crate::cli::DemoArgs;
+use crate::error::CliError;
+
+/// The evaluator's four numbers and its decision, as the report stores them.
+#[derive(Debug, Clone, Default, Serialize)]
+pub struct ScoreRow {
+    pub q: f64,
+    pub p: f64,
+    pub a: f64,
+    pub u: f64,
+    pub success: bool,
+}
+
+impl From<&v1::Scores> for ScoreRow {
+    fn from(s: &v1::Scores) -> Self {
+        Self {
+            q: s.q,
+            p: s.p,
+            a: s.a,
+            u: s.u,
+            success: s.success,
+        }
+    }
+}
+
+/// One client per service the demo calls.
+pub struct Clients {
+    rollouts: v1::rollouts_client::RolloutsClient<Channel>,
+    evaluator: v1::evaluator_client::EvaluatorClient<Channel>,
+    selection: v1::selection_client::SelectionClient<Channel>,
+    evaluation: v1::evaluation_client::EvaluationClient<Channel>,
+}
+
+impl Clients {
+    fn new(channel: Channel) -> Self {
+        // Frames of 17 x 64 x 64 for 10 candidates fit easily; leave room for larger runs.
+        let limit = 256 << 20;
+        Self {
+            rollouts: v1::rollouts_client::RolloutsClient::new(channel.clone())
+                .max_decoding_message_size(limit)
+                .max_encoding_message_size(limit),
+            evaluator: v1::evaluator_client::EvaluatorClient::new(channel.clone())
+                .max_decoding_message_size(limit)
+                .max_encoding_message_size(limit),
+            selection: v1::selection_client::SelectionClient::new(channel.clone())
+                .max_decoding_message_size(limit)
+                .max_encoding_message_size(limit),
+            evaluation: v1::evaluation_client::EvaluationClient::new(channel),
+        }
+    }
+}
+
+/// Sizes of one demo run.
+#[derive(Debug, Clone, Serialize)]
+struct Sizes {
+    conditions: usize,
+    states: usize,
+    pool: usize,
+    scaling: Vec<usize>,
+    seed: u64,
+}
+
+impl Sizes {
+    fn of(args: &DemoArgs) -> Self {
+        // --full: the report's sizes (100 conditions per policy, 100 selection states).
+        let (conditions, states) = if args.full {
+            (100, 100)
+        } else {
+            (args.conditions, args.states)
+        };
+        Self {
+            conditions,
+            states,
+            pool: args.pool,
+            scaling: [1, 2, 4, 8, args.pool]
+                .into_iter()
+                .filter(|&m| m <= args.pool)
+                .collect::<std::collections::BTreeSet<_>>()
+                .into_iter()
+                .collect(),
+            seed: args.seed,
+        }
+    }
+}
+
+#[derive(Serialize)]
+struct Report<'a> {
+    sizes: &'a Sizes,
+    task: &'a str,
+    instruction: &'a str,
+    models: Vec<(String, String, String)>,
+    policy_evaluation: &'a tables::PolicyTable,
+    evaluator_validation: &'a [tables::ValidationRow],
+    world_model_fidelity: &'a policy_eval::Fidelity,
+    action_selection: &'a [tables::SelectionRow],
+    test_time_scaling: &'a [tables::ScalingRow],
+    policy_records: &'a [policy_eval::ConditionOutcome],
+    selection_records: &'a [selection::SelectionState],
+}
+
+pub fn run(args: DemoArgs) -> Result<(), CliError> {
+    let runtime = tokio::runtime::Builder::new_multi_thread()
+        .enable_all()
+        .build()
+        .map_err(CliError::Runtime)?;
+    runtime.block_on(run_async(args))
+}
+
+async fn run_async(args: DemoArgs) -> Result<(), CliError> {
+    let sizes = Sizes::of(&args);
+    if sizes.pool == 0 || sizes.conditions == 0 || sizes.states == 0 {
+        return Err(CliError::Input {
+            path: PathBuf::from("--pool/--conditions/--states"),
+            reason: "must all be at least 1".into(),
+        });
+    }
+    let world = world::ReferenceWorld::new(&args.task)?;
+    let (channel, server) = match &args.server {
+        Some(addr) => (connect(addr).await?, None),
+        None => {
+            let (addr, server) = start_server(args.models.as_deref()).await?;
+            (connect(&format!("http://{addr}")).await?, Some(server))
+        }
+    };
+    let mut clients = Clients::new(channel);
+
+    let policies = world.checkpoint_names();
+    let steps = (sizes.conditions + sizes.states) as u64;
+    let bar = indicatif::ProgressBar::new(steps);
+    bar.set_style(
+        indicatif::ProgressStyle::with_template(
+            "{elapsed_precise} [{bar:30}] {pos}/{len} {msg} (eta {eta})",
+        )
+        .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+    );
+    bar.set_message("policy evaluation");
+    let evaluation =
+        policy_eval::run(&mut clients, &world, sizes.conditions, sizes.seed, &bar).await?;
+    bar.set_message("action selection");
+    let (states, models) = selection::run(
+        &mut clients,
+        &world,
+        sizes.states,
+        sizes.pool,
+        &sizes.scaling,
+        sizes.seed,
+        &bar,
+    )
+    .await?;
+    bar.finish_and_clear();
+
+    let policy_table = tables::policy_table(&policies, &evaluation, sizes.conditions)?;
+    let validation = tables::validation_table(&evaluation)?;
+    let (selection_rows, scaling_rows) = tables::selection_tables(&states, sizes.pool, sizes.seed)?;
+    let header = format!(
+        "# pelican demo report\n\nWritten by `pelican demo` ({} {}) on the embedded default \
+         models against the built-in reference world, task `{}` (\"{}\"), robot `{}`, camera \
+         `{}`. Every number below was measured in this run; `report.json` holds them and the \
+         per-condition records. Sizes: {} conditions per checkpoint, {} selection states, pools \
+         of {}, seed {}.\n\nModels: {}\n",
+        env!("CARGO_PKG_NAME"),
+        env!("CARGO_PKG_VERSION"),
+        args.task,
+        world.instruction(),
+        world.robot_name(),
+        world.camera_name(),
+        sizes.conditions,
+        sizes.states,
+        sizes.pool,
+        sizes.seed,
+        models
+            .iter()
+            .map(|(c, n, h)| format!("{c} `{n}` sha256 {}", &h[..h.len().min(12)]))
+            .collect::<Vec<_>>()
+            .join(", ")
+    );
+    let md = tables::markdown(
+        &policy_table,
+        &validation,
+        &evaluation.fidelity,
+        &selection_rows,
+        &scaling_rows,
+        &header,
+    );
+    let report = Report {
+        sizes: &sizes,
+        task: &args.task,
+        instruction: world.instruction(),
+        models,
+        policy_evaluation: &policy_table,
+        evaluator_validation: &validation,
+        world_model_fidelity: &evaluation.fidelity,
+        action_selection: &selection_rows,
+        test_time_scaling: &scaling_rows,
+        policy_records: &evaluation.outcomes,
+        selection_records: &states,
+    };
+    write_outputs(&args.out, &md, &report, &evaluation.strips)?;
+    if let Some((stop, handle)) = server {
+        let _ = stop.send(());
+        let _ = handle.await;
+    }
+    println!("{md}");
+    eprintln!("wrote {}", args.out.join("report.md").display());
+    Ok(())
+}
+
+fn write_outputs(
+    out: &Path,
+    md: &str,
+    report: &Report<'_>,
+    strips: &[policy_eval::Strip],
+) -> Result<(), CliError> {
+    let write_err = |path: &Path| {
+        let path = path.to_path_buf();
+        move |source| CliError::Read { path, source }
+    };
+    let gifs = out.join("rollouts");
+    std::fs::create_dir_all(&gifs).map_err(write_err(&gifs))?;
+    let md_path = out.join("report.md");
+    std::fs::write(&md_path, md).map_err(write_err(&md_path))?;
+    let json_path = out.join("report.json");
+    let json = serde_json::to_string_pretty(report).map_err(|e| CliError::Model(e.to_string()))?;
+    std::fs::write(&json_path, json).map_err(write_err(&json_path))?;
+    for strip in strips {
+        let path = gifs.join(format!("{}.gif", strip.name));
+        pelican_report::write_gif_strip(&path, &strip.predicted, &strip.truth)
+            .map_err(|e| CliError::Model(format!("{}: {e}", path.display())))?;
+    }
+    Ok(())
+}
+
+async fn connect(addr: &str) -> Result<Channel, CliError> {
+    let endpoint =
+        tonic::transport::Endpoint::from_shared(addr.to_string()).map_err(|e| CliError::Input {
+            path: PathBuf::from("--server"),
+            reason: format!("{addr:?} is not a valid address: {e}"),
+        })?;
+    endpoint
+        .connect()
+        .await
+        .map_err(|e| CliError::Model(format!("cannot reach {addr}: {e}")))
+}
+
+type ServerTask = (
+    tokio::sync::oneshot::Sender<()>,
+    tokio::task::JoinHandle<Result<(), pelican_server::ServerError>>,
+);
+
+/// The server on the demo models, in-process on an ephemeral loopback port.
+async fn start_server(
+    models: Option<&Path>,
+) -> Result<(std::net::SocketAddr, ServerTask), CliError> {
+    let backends = super::serve::default_backends(models)?;
+    let listener = tokio::net::TcpListener::bind("127.0.0.1:0")
+        .await
+        .map_err(|source| CliError::Bind {
+            addr: ([127, 0, 0, 1], 0).into(),
+            source,
+        })?;
+    let addr = listener
+        .local_addr()
+        .map_err(|e| CliError::Model(e.to_string()))?;
+    let (stop, stopped) = tokio::sync::oneshot::channel::<()>();
+    let handle = tokio::spawn(pelican_server::serve(
+        pelican_server::ServerConfig::default(),
+        backends,
+        listener,
+        async move {
+            let _ = stopped.await;
+        },
+    ));
+    Ok((addr, (stop, handle)))
+}

@@ -1,0 +1,315 @@
+//! Policy evaluation on the reference world (report Sec. 4.6, the policy-evaluation table):
+//! every demo checkpoint acts from the same test conditions; the simulator gives the ground
+//! truth, the service imagines the same actions and judges them. Along the way the same data
+//! gives world-model fidelity (PSNR / SSIM against the simulator's frames, beside a
+//! copy-the-first-frame baseline) and evaluator validation on simulator and generated videos.
+
+use futures::StreamExt;
+use image::RgbImage;
+use pelican_proto::v1;
+use serde::Serialize;
+
+use super::world::ReferenceWorld;
+use super::{Clients, ScoreRow, wire};
+use crate::error::CliError;
+
+/// Bootstrap resamples for the ranking intervals (the report uses 1,000).
+const RESAMPLES: u32 = 1000;
+
+/// What one checkpoint did on one condition, in the world and in imagination.
+#[derive(Debug, Clone, Serialize)]
+pub struct ConditionOutcome {
+    pub policy: usize,
+    pub condition: usize,
+    pub seed: u64,
+    pub true_success: bool,
+    pub true_progress: u8,
+    /// Scores of the imagined (world-model) video.
+    pub imagined: ScoreRow,
+    /// Scores of the simulator's own video.
+    pub real: ScoreRow,
+}
+
+#[derive(Debug, Clone, Default, Serialize)]
+pub struct Fidelity {
+    /// Mean over clips and predicted frames (frame 0 excluded) of PSNR in dB.
+    pub psnr_db: f64,
+    pub ssim: f64,
+    /// The same for repeating the observed first frame.
+    pub copy_first_psnr_db: f64,
+    pub copy_first_ssim: f64,
+    /// Mean PSNR per frame index (1..F).
+    pub psnr_by_frame: Vec<f64>,
+    pub clips: usize,
+}
+
+/// Predicted and true frames of one clip kept for the report's GIF strips.
+pub struct Strip {
+    pub name: String,
+    pub predicted: Vec<RgbImage>,
+    pub truth: Vec<RgbImage>,
+}
+
+pub struct PolicyEvaluation {
+    pub outcomes: Vec<ConditionOutcome>,
+    pub ranking: v1::RankPoliciesResponse,
+    pub fidelity: Fidelity,
+    pub strips: Vec<Strip>,
+    pub seconds: f64,
+}
+
+/// Sums of per-frame image quality.
+#[derive(Default)]
+struct FidelitySums {
+    psnr: f64,
+    ssim: f64,
+    copy_psnr: f64,
+    copy_ssim: f64,
+    frames: usize,
+    by_frame: Vec<(f64, usize)>,
+    clips: usize,
+}
+
+impl FidelitySums {
+    fn add(&mut self, predicted: &[RgbImage], truth: &[RgbImage]) -> Result<(), CliError> {
+        let stats = |e: pelican_stats::StatsError| CliError::Model(format!("image quality: {e}"));
+        if self.by_frame.len() < truth.len() {
+            self.by_frame.resize(truth.len(), (0.0, 0));
+        }
+        for t in 1..truth.len().min(predicted.len()) {
+            let (w, h) = (truth[t].width() as usize, truth[t].height() as usize);
+            let psnr = capped_psnr(
+                pelican_stats::psnr_rgb8(truth[t].as_raw(), predicted[t].as_raw(), w, h)
+                    .map_err(stats)?,
+            );
+            let ssim = pelican_stats::ssim_rgb8(truth[t].as_raw(), predicted[t].as_raw(), w, h)
+                .map_err(stats)?;
+            let copy_psnr = capped_psnr(
+                pelican_stats::psnr_rgb8(truth[t].as_raw(), truth[0].as_raw(), w, h)
+                    .map_err(stats)?,
+            );
+            let copy_ssim = pelican_stats::ssim_rgb8(truth[t].as_raw(), truth[0].as_raw(), w, h)
+                .map_err(stats)?;
+            self.psnr += psnr;
+            self.ssim += ssim;
+            self.copy_psnr += copy_psnr;
+            self.copy_ssim += copy_ssim;
+            self.frames += 1;
+            self.by_frame[t].0 += psnr;
+            self.by_frame[t].1 += 1;
+        }
+        self.clips += 1;
+        Ok(())
+    }
+
+    fn finish(self) -> Fidelity {
+        let n = self.frames.max(1) as f64;
+        Fidelity {
+            psnr_db: self.psnr / n,
+            ssim: self.ssim / n,
+            copy_first_psnr_db: self.copy_psnr / n,
+            copy_first_ssim: self.copy_ssim / n,
+            psnr_by_frame: self
+                .by_frame
+                .iter()
+                .skip(1)
+                .map(|(s, k)| s / (*k).max(1) as f64)
+                .collect(),
+            clips: self.clips,
+        }
+    }
+}
+
+/// Identical frames have infinite PSNR; averages use 100 dB for them (documented in the report).
+fn capped_psnr(db: f64) -> f64 {
+    if db.is_finite() { db.min(100.0) } else { 100.0 }
+}
+
+async fn score(
+    clients: &mut Clients,
+    world: &ReferenceWorld,
+    videos: Vec<v1::Video>,
+) -> Result<Vec<v1::Scores>, CliError> {
+    let reply = clients
+        .evaluator
+        .score_rollouts(v1::ScoreRolloutsRequest {
+            videos,
+            instruction: world.instruction().to_string(),
+            checklist: Some(wire::checklist(world.checklist())),
+            lambda: None,
+            tau_succ: None,
+        })
+        .await
+        .map_err(wire::rpc("ScoreRollouts"))?
+        .into_inner();
+    Ok(reply.scores)
+}
+
+/// Rolls out `candidates` (URDF rows) from `frame`; frames per candidate in index order.
+pub async fn imagine(
+    clients: &mut Clients,
+    world: &ReferenceWorld,
+    frame: &RgbImage,
+    candidates: &[Vec<Vec<f64>>],
+    seed: u64,
+) -> Result<Vec<Vec<v1::Image>>, CliError> {
+    let mut stream = clients
+        .rollouts
+        .generate_rollouts(v1::GenerateRolloutsRequest {
+            initial_frame: Some(wire::image(frame)),
+            instruction: world.instruction().to_string(),
+            robot: world.robot_name().to_string(),
+            camera: Some(wire::camera(world.camera_name())),
+            candidates: candidates.iter().map(|c| wire::trajectory(c)).collect(),
+            seed,
+            format: v1::ImageFormat::RawRgb8 as i32,
+            sampling_steps: 0,
+        })
+        .await
+        .map_err(wire::rpc("GenerateRollouts"))?
+        .into_inner();
+    let mut frames: Vec<Option<Vec<v1::Image>>> = vec![None; candidates.len()];
+    while let Some(candidate) = stream.next().await {
+        let candidate = candidate.map_err(wire::rpc("GenerateRollouts"))?;
+        if let Some(slot) = frames.get_mut(candidate.candidate_index as usize) {
+            *slot = Some(candidate.frames);
+        }
+    }
+    frames
+        .into_iter()
+        .enumerate()
+        .map(|(i, f)| f.ok_or_else(|| CliError::Model(format!("candidate {i} never arrived"))))
+        .collect()
+}
+
+pub async fn run(
+    clients: &mut Clients,
+    world: &ReferenceWorld,
+    conditions: usize,
+    seed: u64,
+    bar: &indicatif::ProgressBar,
+) -> Result<PolicyEvaluation, CliError> {
+    let started = std::time::Instant::now();
+    let policies = world.checkpoint_names();
+    let mut outcomes = Vec::with_capacity(conditions * policies.len());
+    let mut fidelity = FidelitySums::default();
+    let mut strips = Vec::new();
+    for c in 0..conditions {
+        let condition = world.test_condition(c)?;
+        let trajectories: Vec<Vec<Vec<f64>>> = (0..policies.len())
+            .map(|k| world.checkpoint_trajectory(k, &condition))
+            .collect::<Result<_, _>>()?;
+        let truths = trajectories
+            .iter()
+            .map(|t| world.execute(&condition, t))
+            .collect::<Result<Vec<_>, _>>()?;
+        let imagined = imagine(
+            clients,
+            world,
+            &condition.frame,
+            &trajectories,
+            seed ^ condition.seed,
+        )
+        .await?;
+        let fps = world.fps();
+        let imagined_scores = score(
+            clients,
+            world,
+            imagined
+                .iter()
+                .map(|f| wire::video(f.clone(), fps))
+                .collect(),
+        )
+        .await?;
+        let real_scores = score(
+            clients,
+            world,
+            truths
+                .iter()
+                .map(|t| wire::video(t.frames.iter().map(wire::image).collect(), fps))
+                .collect(),
+        )
+        .await?;
+        for (k, ((truth, frames), (imagined, real))) in truths
+            .iter()
+            .zip(&imagined)
+            .zip(imagined_scores.into_iter().zip(real_scores))
+            .enumerate()
+        {
+            let predicted = frames
+                .iter()
+                .map(wire::decode_raw)
+                .collect::<Result<Vec<_>, _>>()?;
+            fidelity.add(&predicted, &truth.frames)?;
+            if c < 2 && (k == 0 || k + 1 == policies.len()) {
+                strips.push(Strip {
+                    name: format!("condition{c}_{}", policies[k]),
+                    predicted,
+                    truth: truth.frames.clone(),
+                });
+            }
+            outcomes.push(ConditionOutcome {
+                policy: k,
+                condition: c,
+                seed: condition.seed,
+                true_success: truth.success,
+                true_progress: truth.progress,
+                imagined: ScoreRow::from(&imagined),
+                real: ScoreRow::from(&real),
+            });
+        }
+        bar.inc(1);
+    }
+    let ranking = rank(clients, &policies, &outcomes, conditions, seed).await?;
+    Ok(PolicyEvaluation {
+        outcomes,
+        ranking,
+        fidelity: fidelity.finish(),
+        strips,
+        seconds: started.elapsed().as_secs_f64(),
+    })
+}
+
+/// Ranking statistics through the service's own RankPolicies (with paired-bootstrap CIs over
+/// conditions): estimated = success decisions on imagined videos, reference = the simulator.
+async fn rank(
+    clients: &mut Clients,
+    policies: &[String],
+    outcomes: &[ConditionOutcome],
+    conditions: usize,
+    seed: u64,
+) -> Result<v1::RankPoliciesResponse, CliError> {
+    let per_policy = |k: usize| outcomes.iter().filter(move |o| o.policy == k);
+    let request = v1::RankPoliciesRequest {
+        policies: policies
+            .iter()
+            .enumerate()
+            .map(|(k, name)| {
+                let estimated: Vec<f64> = per_policy(k)
+                    .map(|o| f64::from(u8::from(o.imagined.success)))
+                    .collect();
+                let reference: Vec<f64> = per_policy(k)
+                    .map(|o| f64::from(u8::from(o.true_success)))
+                    .collect();
+                v1::PolicyOutcomes {
+                    name: name.clone(),
+                    estimated_success_rate: estimated.iter().sum::<f64>() / conditions as f64,
+                    reference_success_rate: reference.iter().sum::<f64>() / conditions as f64,
+                    estimated_outcomes: estimated,
+                    reference_outcomes: reference,
+                }
+            })
+            .collect(),
+        bootstrap: Some(v1::BootstrapOptions {
+            resamples: RESAMPLES,
+            confidence: 0.95,
+            seed,
+        }),
+    };
+    Ok(clients
+        .evaluation
+        .rank_policies(request)
+        .await
+        .map_err(wire::rpc("RankPolicies"))?
+        .into_inner())
+}

@@ -1,0 +1,425 @@
+//! The demo's measured tables, computed from the raw per-condition records with pelican-stats,
+//! and written as JSON (every number) and Markdown (the report's tables).
+
+use pelican_proto::v1;
+use pelican_stats::{SelectionTrial, calibration, selection_metrics, spearman, wilson_interval};
+use serde::Serialize;
+
+use super::policy_eval::{ConditionOutcome, Fidelity, PolicyEvaluation};
+use super::selection::SelectionState;
+use crate::error::CliError;
+
+fn stats(e: pelican_stats::StatsError) -> CliError {
+    CliError::Model(format!("statistics: {e}"))
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct Rate {
+    pub value: f64,
+    pub lower: f64,
+    pub upper: f64,
+    pub successes: u64,
+    pub trials: u64,
+}
+
+fn rate(successes: u64, trials: u64) -> Result<Rate, CliError> {
+    let i = wilson_interval(successes, trials, 0.95).map_err(stats)?;
+    Ok(Rate {
+        value: successes as f64 / trials.max(1) as f64,
+        lower: i.lower,
+        upper: i.upper,
+        successes,
+        trials,
+    })
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct PolicyRow {
+    pub policy: String,
+    pub simulator: Rate,
+    pub estimated: Rate,
+    /// Success decisions of the evaluator on the simulator's own videos.
+    pub evaluator_on_simulator_video: Rate,
+    pub mean_q: f64,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct Metric {
+    pub value: Option<f64>,
+    pub p_value: Option<f64>,
+    pub ci: Option<(f64, f64)>,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct PolicyTable {
+    pub rows: Vec<PolicyRow>,
+    pub conditions: usize,
+    pub pearson: Metric,
+    pub spearman: Metric,
+    pub kendall: Metric,
+    pub mmrv: Metric,
+    pub mae_pp: Metric,
+    pub seconds: f64,
+}
+
+fn metric(
+    c: Option<&v1::Correlation>,
+    plain: Option<f64>,
+    ci: Option<&v1::MetricInterval>,
+) -> Metric {
+    Metric {
+        value: c.map(|c| c.value).or(plain),
+        p_value: c.map(|c| c.p_value),
+        ci: ci
+            .and_then(|i| i.interval.as_ref())
+            .map(|i| (i.lower, i.upper)),
+    }
+}
+
+pub fn policy_table(
+    names: &[String],
+    eval: &PolicyEvaluation,
+    conditions: usize,
+) -> Result<PolicyTable, CliError> {
+    let mut rows = Vec::with_capacity(names.len());
+    for (k, name) in names.iter().enumerate() {
+        let of: Vec<&ConditionOutcome> = eval.outcomes.iter().filter(|o| o.policy == k).collect();
+        let n = of.len() as u64;
+        let count =
+            |f: &dyn Fn(&ConditionOutcome) -> bool| of.iter().filter(|o| f(o)).count() as u64;
+        rows.push(PolicyRow {
+            policy: name.clone(),
+            simulator: rate(count(&|o| o.true_success), n)?,
+            estimated: rate(count(&|o| o.imagined.success), n)?,
+            evaluator_on_simulator_video: rate(count(&|o| o.real.success), n)?,
+            mean_q: of.iter().map(|o| o.imagined.q).sum::<f64>() / n.max(1) as f64,
+        });
+    }
+    let m = eval.ranking.metrics.clone().unwrap_or_default();
+    let ci = m.intervals.clone().unwrap_or_default();
+    let defined = |v: f64| v.is_finite().then_some(v);
+    Ok(PolicyTable {
+        rows,
+        conditions,
+        pearson: metric(m.pearson.as_ref(), None, ci.pearson.as_ref()),
+        spearman: metric(m.spearman.as_ref(), None, ci.spearman.as_ref()),
+        kendall: metric(m.kendall.as_ref(), None, ci.kendall.as_ref()),
+        mmrv: metric(None, defined(m.mmrv), ci.mmrv.as_ref()),
+        mae_pp: metric(None, defined(m.mae_pp), ci.mae_pp.as_ref()),
+        seconds: eval.seconds,
+    })
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct ValidationRow {
+    pub videos: String,
+    pub n: usize,
+    pub accuracy: f64,
+    pub balanced_accuracy: Option<f64>,
+    pub f1: Option<f64>,
+    pub auroc: Option<f64>,
+    pub ece: f64,
+    /// Mean |4 p - true level| in progress levels (0..4).
+    pub progress_mae_levels: f64,
+    pub progress_spearman: Option<f64>,
+}
+
+fn validation_row(
+    name: &str,
+    outcomes: &[ConditionOutcome],
+    imagined: bool,
+) -> Result<ValidationRow, CliError> {
+    let pick = |o: &ConditionOutcome| {
+        if imagined {
+            o.imagined.clone()
+        } else {
+            o.real.clone()
+        }
+    };
+    let labels: Vec<bool> = outcomes.iter().map(|o| o.true_success).collect();
+    let q: Vec<f64> = outcomes.iter().map(|o| pick(o).q).collect();
+    let report = calibration(&labels, &q, 0.5).map_err(stats)?;
+    let p: Vec<f64> = outcomes.iter().map(|o| pick(o).p).collect();
+    let level: Vec<f64> = outcomes
+        .iter()
+        .map(|o| f64::from(o.true_progress))
+        .collect();
+    let mae = p
+        .iter()
+        .zip(&level)
+        .map(|(p, l)| (4.0 * p - l).abs())
+        .sum::<f64>()
+        / p.len().max(1) as f64;
+    Ok(ValidationRow {
+        videos: name.to_string(),
+        n: outcomes.len(),
+        accuracy: report.accuracy,
+        balanced_accuracy: report.balanced_accuracy,
+        f1: report.f1,
+        auroc: report.auroc,
+        ece: report.ece,
+        progress_mae_levels: mae,
+        progress_spearman: spearman(&p, &level).map_err(stats)?.map(|c| c.value),
+    })
+}
+
+pub fn validation_table(eval: &PolicyEvaluation) -> Result<Vec<ValidationRow>, CliError> {
+    Ok(vec![
+        validation_row("simulator videos", &eval.outcomes, false)?,
+        validation_row("world-model videos", &eval.outcomes, true)?,
+    ])
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct SelectionRow {
+    pub method: String,
+    pub success: Rate,
+    /// Success minus the single-sample success, in percentage points, with a 95 % paired
+    /// bootstrap interval over states.
+    pub gain_pp: f64,
+    pub gain_ci_pp: (f64, f64),
+    pub oracle_gap_pp: f64,
+    pub selection_recall: Option<f64>,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct ScalingRow {
+    pub m: usize,
+    pub success: Rate,
+    pub any_success: f64,
+    pub seconds_per_decision: f64,
+    pub slowdown_vs_m1: f64,
+}
+
+/// Paired bootstrap (resampling states) of mean(a - b), percentile 95 % interval, seeded.
+fn paired_gain_ci(a: &[bool], b: &[bool], seed: u64) -> (f64, f64) {
+    let n = a.len();
+    if n == 0 {
+        return (0.0, 0.0);
+    }
+    let mut state = seed ^ 0x5DEE_CE66_D;
+    let mut next = || {
+        state = state.wrapping_add(0x9E37_79B9_7F4A_7C15);
+        let mut z = state;
+        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+        ((z ^ (z >> 31)) % n as u64) as usize
+    };
+    let mut means: Vec<f64> = (0..2000)
+        .map(|_| {
+            (0..n)
+                .map(|_| {
+                    let i = next();
+                    f64::from(u8::from(a[i])) - f64::from(u8::from(b[i]))
+                })
+                .sum::<f64>()
+                / n as f64
+        })
+        .collect();
+    means.sort_by(f64::total_cmp);
+    (100.0 * means[49], 100.0 * means[1949])
+}
+
+pub fn selection_tables(
+    states: &[SelectionState],
+    pool: usize,
+    seed: u64,
+) -> Result<(Vec<SelectionRow>, Vec<ScalingRow>), CliError> {
+    let oracle_choice =
+        |s: &SelectionState| s.candidate_success.iter().position(|&x| x).unwrap_or(0);
+    let methods: [(&str, &dyn Fn(&SelectionState) -> usize); 5] = [
+        ("single sample", &|_| 0),
+        ("random of M", &|s| s.random_choice),
+        ("VLM-direct (no rollout)", &|s| s.vlm_direct_choice),
+        ("pelican (world model + evaluator)", &|s| s.pelican_choice),
+        ("oracle best of M", &oracle_choice),
+    ];
+    let single: Vec<bool> = states.iter().map(|s| s.candidate_success[0]).collect();
+    let mut rows = Vec::new();
+    for (name, choose) in methods {
+        let trials: Vec<SelectionTrial> = states
+            .iter()
+            .map(|s| SelectionTrial {
+                candidate_success: s.candidate_success.clone(),
+                chosen: choose(s),
+            })
+            .collect();
+        let m = selection_metrics(&trials).map_err(stats)?;
+        let chosen: Vec<bool> = states
+            .iter()
+            .map(|s| s.candidate_success[choose(s)])
+            .collect();
+        let successes = chosen.iter().filter(|&&x| x).count() as u64;
+        let single_rate = single.iter().filter(|&&x| x).count() as f64 / single.len().max(1) as f64;
+        rows.push(SelectionRow {
+            method: name.to_string(),
+            success: rate(successes, states.len() as u64)?,
+            gain_pp: 100.0 * (m.success_rate - single_rate),
+            gain_ci_pp: paired_gain_ci(&chosen, &single, seed),
+            oracle_gap_pp: 100.0 * m.oracle_gap,
+            selection_recall: m.selection_recall,
+        });
+    }
+    let m_values: Vec<usize> = states
+        .first()
+        .map(|s| s.scaling.iter().map(|p| p.m).collect())
+        .unwrap_or_default();
+    let mut scaling = Vec::new();
+    let mut base_seconds = None;
+    for (j, &m) in m_values.iter().enumerate() {
+        let successes = states
+            .iter()
+            .filter(|s| s.candidate_success[s.scaling[j].choice])
+            .count() as u64;
+        let any = states
+            .iter()
+            .filter(|s| s.candidate_success[..m.min(pool)].iter().any(|&x| x))
+            .count() as f64
+            / states.len().max(1) as f64;
+        let seconds =
+            states.iter().map(|s| s.scaling[j].seconds).sum::<f64>() / states.len().max(1) as f64;
+        let base = *base_seconds.get_or_insert(seconds);
+        scaling.push(ScalingRow {
+            m,
+            success: rate(successes, states.len() as u64)?,
+            any_success: any,
+            seconds_per_decision: seconds,
+            slowdown_vs_m1: seconds / base.max(1e-9),
+        });
+    }
+    Ok((rows, scaling))
+}
+
+fn pct(r: &Rate) -> String {
+    format!(
+        "{:.1} % [{:.1}, {:.1}]",
+        100.0 * r.value,
+        100.0 * r.lower,
+        100.0 * r.upper
+    )
+}
+
+fn opt(v: Option<f64>, digits: usize) -> String {
+    v.map_or("undefined".to_string(), |v| format!("{v:.digits$}"))
+}
+
+fn metric_md(name: &str, m: &Metric, digits: usize) -> String {
+    let ci = m.ci.map_or("undefined".into(), |(l, u)| {
+        format!("[{l:.digits$}, {u:.digits$}]")
+    });
+    let p = m.p_value.map_or("".into(), |p| format!("{p:.3}"));
+    format!("| {name} | {} | {p} | {ci} |\n", opt(m.value, digits))
+}
+
+pub fn markdown(
+    policy: &PolicyTable,
+    validation: &[ValidationRow],
+    fidelity: &Fidelity,
+    selection: &[SelectionRow],
+    scaling: &[ScalingRow],
+    header: &str,
+) -> String {
+    let mut md = String::from(header);
+    md.push_str(&format!(
+        "\n## Policy evaluation ({} test conditions per checkpoint)\n\n\
+         Simulator = ground truth of the reference world; estimated = the evaluator's success \
+         decisions (q >= tau_succ) on world-model rollouts of the same actions. Intervals are 95 % \
+         Wilson intervals.\n\n\
+         | checkpoint | simulator success | estimated (world model + evaluator) | evaluator on simulator video | mean q |\n\
+         |---|---|---|---|---|\n",
+        policy.conditions
+    ));
+    for r in &policy.rows {
+        md.push_str(&format!(
+            "| {} | {} | {} | {} | {:.3} |\n",
+            r.policy,
+            pct(&r.simulator),
+            pct(&r.estimated),
+            pct(&r.evaluator_on_simulator_video),
+            r.mean_q
+        ));
+    }
+    md.push_str(
+        "\nRanking agreement of the estimates with the simulator (paired bootstrap over \
+         conditions, 1,000 resamples, 95 %):\n\n| metric | value | p-value | 95 % CI |\n|---|---|---|---|\n",
+    );
+    md.push_str(&metric_md("Pearson r", &policy.pearson, 3));
+    md.push_str(&metric_md("Spearman rho", &policy.spearman, 3));
+    md.push_str(&metric_md("Kendall tau-b", &policy.kendall, 3));
+    md.push_str(&metric_md("MMRV", &policy.mmrv, 3));
+    md.push_str(&metric_md("MAE (pp)", &policy.mae_pp, 1));
+
+    md.push_str(
+        "\n## Evaluator validation\n\nLabels from the simulator; decision threshold 0.5; \
+         progress MAE in levels (0-4).\n\n\
+         | videos | n | accuracy | balanced acc. | F1 | AUROC | ECE | progress MAE | progress Spearman |\n\
+         |---|---|---|---|---|---|---|---|---|\n",
+    );
+    for v in validation {
+        md.push_str(&format!(
+            "| {} | {} | {:.3} | {} | {} | {} | {:.3} | {:.2} | {} |\n",
+            v.videos,
+            v.n,
+            v.accuracy,
+            opt(v.balanced_accuracy, 3),
+            opt(v.f1, 3),
+            opt(v.auroc, 3),
+            v.ece,
+            v.progress_mae_levels,
+            opt(v.progress_spearman, 3)
+        ));
+    }
+
+    md.push_str(&format!(
+        "\n## World-model fidelity ({} clips, predicted frames 1..F against the simulator)\n\n\
+         | predictor | PSNR (dB) | SSIM |\n|---|---|---|\n\
+         | world model (action values + action video) | {:.2} | {:.3} |\n\
+         | copy the first frame | {:.2} | {:.3} |\n\n\
+         PSNR by frame: {}\n",
+        fidelity.clips,
+        fidelity.psnr_db,
+        fidelity.ssim,
+        fidelity.copy_first_psnr_db,
+        fidelity.copy_first_ssim,
+        fidelity
+            .psnr_by_frame
+            .iter()
+            .map(|v| format!("{v:.1}"))
+            .collect::<Vec<_>>()
+            .join(", ")
+    ));
+
+    md.push_str(
+        "\n## Action selection\n\nSuccess of the executed candidate; gain over the single \
+         sample in percentage points with a 95 % paired bootstrap interval; selection recall = \
+         success among states whose pool holds a success.\n\n\
+         | method | success | gain (pp) | oracle gap (pp) | selection recall |\n|---|---|---|---|---|\n",
+    );
+    for r in selection {
+        md.push_str(&format!(
+            "| {} | {} | {:+.1} [{:+.1}, {:+.1}] | {:.1} | {} |\n",
+            r.method,
+            pct(&r.success),
+            r.gain_pp,
+            r.gain_ci_pp.0,
+            r.gain_ci_pp.1,
+            r.oracle_gap_pp,
+            r.selection_recall
+                .map_or("undefined".into(), |v| format!("{:.1} %", 100.0 * v))
+        ));
+    }
+    md.push_str(
+        "\n## Test-time scaling\n\n| M | pelican success | any success in the first M | seconds per decision | x M=1 |\n|---|---|---|---|---|\n",
+    );
+    for s in scaling {
+        md.push_str(&format!(
+            "| {} | {} | {:.1} % | {:.2} | {:.2} |\n",
+            s.m,
+            pct(&s.success),
+            100.0 * s.any_success,
+            s.seconds_per_decision,
+            s.slowdown_vs_m1
+        ));
+    }
+    md
+}

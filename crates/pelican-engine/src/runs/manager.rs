@@ -1,0 +1,630 @@
+//! Runs as a service: start (or resume) a run on a tokio task with the loaded backends, follow
+//! its progress, cancel it, and read any stored run. The server's `Evaluation` RPCs and
+//! `pelican eval` both go through a [`RunManager`], so a run behaves the same in-process and
+//! on a server.
+//!
+//! The store (`DATA_DIR/runs.sqlite`) is opened on first use, so a server that never runs an
+//! evaluation creates no files; reading a run from a data folder without a database answers
+//! NOT_FOUND.
+
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use sha2::{Digest, Sha256};
+use tokio::sync::watch;
+
+use crate::components::Component;
+use crate::embodiment::Embodiments;
+use crate::error::EngineError;
+use crate::evaluator::EvaluatorHandle;
+use crate::model_version::ModelVersion;
+use crate::run_store::{self, NewRun, RunRecord, RunState, RunStore};
+use crate::runs::judge::{ConditionJudge, ModelJudge};
+use crate::runs::plan::RunPlan;
+use crate::runs::runner::{self, Finish, RunnerOptions};
+use crate::runs::summary::{RunSummary, Tally};
+use crate::suite::{MAX_SUITE_BYTES, ValidSuite, check_identifier};
+use crate::validation::FieldPath;
+use crate::world_model::WorldModelHandle;
+
+/// Longest run id, in bytes.
+pub const MAX_RUN_ID_BYTES: usize = 64;
+/// How long [`RunManager::cancel`] waits for the run's task to stop.
+const CANCEL_WAIT: Duration = Duration::from_secs(30);
+
+/// What runs need loaded.
+#[derive(Debug, Clone, Default)]
+pub struct RunBackends {
+    pub world_model: Option<WorldModelHandle>,
+    pub evaluator: Option<EvaluatorHandle>,
+    pub embodiments: Option<Embodiments>,
+}
+
+/// Where runs live and how they execute.
+#[derive(Debug, Clone)]
+pub struct RunManagerConfig {
+    /// Folder of `runs.sqlite`.
+    pub data_dir: PathBuf,
+    /// Folder of named suites (`NAME.toml`); also the base of relative paths in inline suites.
+    pub suites_dir: PathBuf,
+    /// Items judged at once.
+    pub concurrency: usize,
+    /// A run still going after this long fails with DEADLINE_EXCEEDED (finished results stay).
+    pub max_duration: Option<Duration>,
+}
+
+impl Default for RunManagerConfig {
+    fn default() -> Self {
+        Self {
+            data_dir: PathBuf::from("data"),
+            suites_dir: PathBuf::from("eval_suites"),
+            concurrency: runner::DEFAULT_CONCURRENCY,
+            max_duration: None,
+        }
+    }
+}
+
+/// Where a run's suite comes from.
+#[derive(Debug, Clone)]
+pub enum SuiteSource {
+    /// `SUITES_DIR/NAME.toml`.
+    Name(String),
+    /// A TOML text; relative paths resolve against the suites folder.
+    Inline(String),
+    /// A file; relative paths resolve against its folder.
+    File(PathBuf),
+}
+
+struct Active {
+    status: watch::Receiver<RunSummary>,
+    cancel: watch::Sender<bool>,
+}
+
+struct Inner {
+    config: RunManagerConfig,
+    backends: RunBackends,
+    store: Mutex<Option<Arc<RunStore>>>,
+    active: Mutex<HashMap<String, Active>>,
+}
+
+/// Starts, follows and cancels runs. Cheap to clone.
+#[derive(Clone)]
+pub struct RunManager {
+    inner: Arc<Inner>,
+}
+
+impl std::fmt::Debug for RunManager {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("RunManager")
+            .field("data_dir", &self.inner.config.data_dir)
+            .field("suites_dir", &self.inner.config.suites_dir)
+            .finish_non_exhaustive()
+    }
+}
+
+/// Checks a run id from a caller: 1..=64 bytes of `[A-Za-z0-9_-]`.
+pub fn check_run_id(field: &str, id: &str) -> Result<(), EngineError> {
+    let path = FieldPath::root(field);
+    if id.is_empty() {
+        return Err(path.error("is required").into());
+    }
+    if id.len() > MAX_RUN_ID_BYTES
+        || !id
+            .chars()
+            .all(|c| c.is_ascii_alphanumeric() || c == '_' || c == '-')
+    {
+        return Err(path
+            .error(format!(
+                "must be 1..={MAX_RUN_ID_BYTES} bytes of letters, digits, `_` and `-`, got `{id}`"
+            ))
+            .into());
+    }
+    Ok(())
+}
+
+/// A new run id: `rYYYYMMDD-HHMMSS-xxxxxxxx` (UTC time, then 32 bits of a hash of the time in
+/// nanoseconds, the process id and a counter), sortable by creation time.
+pub fn new_run_id() -> String {
+    static COUNTER: AtomicU64 = AtomicU64::new(0);
+    let now = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .unwrap_or_default();
+    let mut hasher = Sha256::new();
+    hasher.update(now.as_nanos().to_le_bytes());
+    hasher.update(std::process::id().to_le_bytes());
+    hasher.update(COUNTER.fetch_add(1, Ordering::Relaxed).to_le_bytes());
+    let tag = hex::encode(&hasher.finalize()[..4]);
+    let stamp = pelican_report::format::utc_timestamp(now.as_secs() as i64);
+    // 2026-12-15T02:58:59Z -> 20261215-025859
+    let compact: String = stamp
+        .chars()
+        .filter(char::is_ascii_digit)
+        .enumerate()
+        .flat_map(|(i, c)| (i == 8).then_some('-').into_iter().chain([c]))
+        .collect();
+    format!("r{compact}-{tag}")
+}
+
+/// The summary of a stored run. `active_here` says whether the caller is running it (a
+/// record that says running is otherwise interrupted when its process is gone).
+pub fn stored_summary(
+    store: &RunStore,
+    id: &str,
+) -> Result<(RunRecord, ValidSuite, RunSummary), EngineError> {
+    let record = store.get_run(id)?;
+    let suite = ValidSuite::parse(&record.suite_text, &record.suite_dir).map_err(|e| {
+        EngineError::Internal(format!(
+            "the stored suite of run `{id}` does not parse: {e}"
+        ))
+    })?;
+    let results = store.results(id)?;
+    let tally = Tally::of(&suite, &results)?;
+    let interrupted = record.is_interrupted();
+    let summary = summary_of(&record, &tally, interrupted)?;
+    Ok((record, suite, summary))
+}
+
+fn summary_of(
+    record: &RunRecord,
+    tally: &Tally,
+    interrupted: bool,
+) -> Result<RunSummary, EngineError> {
+    let error = match (&record.error, interrupted) {
+        (Some(e), _) => Some(e.clone()),
+        (None, true) => Some(format!(
+            "interrupted: the process that ran it stopped; resume it (resume_run_id / \
+             `pelican eval --resume {}`)",
+            record.id
+        )),
+        (None, false) => None,
+    };
+    Ok(RunSummary {
+        run_id: record.id.clone(),
+        suite_name: record.suite_name.clone(),
+        suite_sha256: record.suite_sha256.clone(),
+        state: record.state,
+        error,
+        interrupted,
+        models: record.models.clone(),
+        created: record.created,
+        finished: record.finished,
+        statistics: tally.statistics()?,
+    })
+}
+
+impl RunManager {
+    pub fn new(config: RunManagerConfig, backends: RunBackends) -> Self {
+        Self {
+            inner: Arc::new(Inner {
+                config,
+                backends,
+                store: Mutex::new(None),
+                active: Mutex::new(HashMap::new()),
+            }),
+        }
+    }
+
+    pub fn data_dir(&self) -> &Path {
+        &self.inner.config.data_dir
+    }
+
+    /// The store, opened (and created) on first use. Blocking.
+    fn store(&self) -> Result<Arc<RunStore>, EngineError> {
+        let mut slot = self
+            .inner
+            .store
+            .lock()
+            .unwrap_or_else(std::sync::PoisonError::into_inner);
+        if let Some(store) = slot.as_ref() {
+            return Ok(store.clone());
+        }
+        let store = Arc::new(RunStore::open(&self.inner.config.data_dir)?);
+        *slot = Some(store.clone());
+        Ok(store)
+    }
+
+    /// The store if its database exists; reading never creates one. Blocking.
+    fn existing_store(&self, id: &str) -> Result<Arc<RunStore>, EngineError> {
+        let opened = self
+            .inner
+            .store
+            .lock()
+            .unwrap_or_else(std::sync::PoisonError::into_inner)
+            .is_some();
+        let file = self.inner.config.data_dir.join(run_store::DATABASE_FILE);
+        if !opened && !file.is_file() {
+            return Err(EngineError::NotFound {
+                kind: "run",
+                name: id.to_string(),
+            });
+        }
+        self.store()
+    }
+
+    fn judge(&self) -> Result<ModelJudge, EngineError> {
+        let backends = &self.inner.backends;
+        let world_model = backends
+            .world_model
+            .clone()
+            .ok_or_else(|| EngineError::Unavailable {
+                component: Component::WorldModel,
+                reason: "evaluation runs imagine every policy's trajectories: start the server \
+                         with `--world-model DIR` (a world-model checkpoint folder)"
+                    .into(),
+            })?;
+        let evaluator = backends
+            .evaluator
+            .clone()
+            .ok_or_else(|| EngineError::Unavailable {
+                component: Component::Evaluator,
+                reason: "evaluation runs score every imagined rollout: start the server with \
+                         `--evaluator DIR` (a Qwen3-VL evaluator folder)"
+                    .into(),
+            })?;
+        let embodiments = backends
+            .embodiments
+            .clone()
+            .ok_or_else(|| EngineError::Unavailable {
+                component: Component::Embodiment,
+                reason: "start the server with `--robots DIR` (a robot registry folder)".into(),
+            })?;
+        Ok(ModelJudge::new(world_model, evaluator, embodiments))
+    }
+
+    fn active(&self) -> std::sync::MutexGuard<'_, HashMap<String, Active>> {
+        self.inner
+            .active
+            .lock()
+            .unwrap_or_else(std::sync::PoisonError::into_inner)
+    }
+
+    /// Starts a new run of `suite`, or resumes `resume` (with `suite` to check that it is the
+    /// same suite, or `None` to use the stored one). Returns the run id once the run's task is
+    /// started; suite and dataset errors are returned here, before any model work.
+    pub async fn start(
+        &self,
+        suite: Option<SuiteSource>,
+        resume: Option<String>,
+    ) -> Result<String, EngineError> {
+        if let Some(id) = &resume {
+            check_run_id("resume_run_id", id)?;
+        }
+        let judge = self.judge()?;
+        let models = judge.models();
+        let embodiments = self
+            .inner
+            .backends
+            .embodiments
+            .clone()
+            .ok_or_else(|| EngineError::Internal("embodiments checked above".into()))?;
+        let manager = self.clone();
+        let prepared = tokio::task::spawn_blocking(move || {
+            manager.prepare(suite, resume, &models, &embodiments)
+        })
+        .await
+        .map_err(|e| EngineError::Internal(format!("run preparation task: {e}")))??;
+        let Prepared {
+            id,
+            plan,
+            store,
+            summary,
+        } = prepared;
+        let (status_tx, status) = watch::channel(summary);
+        let (cancel, cancel_rx) = watch::channel(false);
+        {
+            let mut active = self.active();
+            if active.contains_key(&id) {
+                return Err(EngineError::FailedPrecondition {
+                    reason: format!("run `{id}` is already running"),
+                });
+            }
+            active.insert(id.clone(), Active { status, cancel });
+        }
+        let manager = self.clone();
+        let run_id = id.clone();
+        tokio::spawn(async move {
+            manager
+                .drive(run_id, plan, judge, store, status_tx, cancel_rx)
+                .await;
+        });
+        Ok(id)
+    }
+
+    /// Blocking part of [`Self::start`]: suite, store record, plan.
+    fn prepare(
+        &self,
+        source: Option<SuiteSource>,
+        resume: Option<String>,
+        models: &[ModelVersion],
+        embodiments: &Embodiments,
+    ) -> Result<Prepared, EngineError> {
+        let suite = source.map(|s| self.load_suite(s)).transpose()?;
+        let store = self.store()?;
+        let (id, suite) = match resume {
+            Some(id) => {
+                let record = store.get_run(&id)?;
+                if self.active().contains_key(&id) {
+                    return Err(EngineError::FailedPrecondition {
+                        reason: format!("run `{id}` is already running"),
+                    });
+                }
+                if record.state == RunState::Running && !record.is_interrupted() {
+                    return Err(EngineError::FailedPrecondition {
+                        reason: format!(
+                            "run `{id}` is being run by another process ({})",
+                            record.owner.as_deref().unwrap_or("unknown")
+                        ),
+                    });
+                }
+                if !record.models.is_empty() && record.models != models {
+                    return Err(EngineError::FailedPrecondition {
+                        reason: format!(
+                            "run `{id}` was started with other models ({}); this one has {}: \
+                             resuming would mix their numbers, start a new run instead",
+                            describe_models(&record.models),
+                            describe_models(models)
+                        ),
+                    });
+                }
+                let stored =
+                    ValidSuite::parse(&record.suite_text, &record.suite_dir).map_err(|e| {
+                        EngineError::Internal(format!("the stored suite of `{id}`: {e}"))
+                    })?;
+                if let Some(given) = &suite
+                    && given.sha256() != stored.sha256()
+                {
+                    return Err(EngineError::FailedPrecondition {
+                        reason: format!(
+                            "run `{id}` evaluates suite `{}` (sha256 {}), not the given suite \
+                             `{}` (sha256 {}): the suite changed since the run started",
+                            stored.name(),
+                            stored.sha256(),
+                            given.name(),
+                            given.sha256()
+                        ),
+                    });
+                }
+                (id, stored)
+            }
+            None => {
+                let suite = suite.ok_or_else(|| {
+                    EngineError::Invalid(
+                        FieldPath::root("suite")
+                            .error("is required: give suite_name or suite_toml, or resume_run_id"),
+                    )
+                })?;
+                (new_run_id(), suite)
+            }
+        };
+        let plan = RunPlan::load(suite, embodiments)?;
+        let suite = plan.suite();
+        if store.run(&id)?.is_none() {
+            store.create_run(&NewRun {
+                id: &id,
+                suite_name: suite.name(),
+                suite_text: suite.text(),
+                suite_sha256: suite.sha256(),
+                suite_dir: suite.base_dir(),
+                total: suite.total_items() as u64,
+                models,
+            })?;
+        }
+        store.mark_running(&id, models)?;
+        let record = store.get_run(&id)?;
+        let tally = Tally::of(suite, &store.results(&id)?)?;
+        let summary = summary_of(&record, &tally, false)?;
+        Ok(Prepared {
+            id,
+            plan,
+            store,
+            summary,
+        })
+    }
+
+    fn load_suite(&self, source: SuiteSource) -> Result<ValidSuite, EngineError> {
+        let dir = &self.inner.config.suites_dir;
+        match source {
+            SuiteSource::Name(name) => {
+                check_identifier(&FieldPath::root("suite_name"), &name)?;
+                let path = dir.join(format!("{name}.toml"));
+                if !path.is_file() {
+                    return Err(EngineError::NotFound {
+                        kind: "suite",
+                        name: format!("{name} (no {})", path.display()),
+                    });
+                }
+                Ok(ValidSuite::from_file(&path)?)
+            }
+            SuiteSource::Inline(text) => {
+                if text.len() > MAX_SUITE_BYTES {
+                    return Err(FieldPath::root("suite_toml")
+                        .error(format!(
+                            "must be at most {MAX_SUITE_BYTES} bytes, got {}",
+                            text.len()
+                        ))
+                        .into());
+                }
+                Ok(ValidSuite::parse(&text, dir)?)
+            }
+            SuiteSource::File(path) => Ok(ValidSuite::from_file(&path)?),
+        }
+    }
+
+    /// The run's task: executes, stores the terminal state, publishes the final summary.
+    async fn drive(
+        &self,
+        id: String,
+        plan: RunPlan,
+        judge: ModelJudge,
+        store: Arc<RunStore>,
+        status: watch::Sender<RunSummary>,
+        mut cancel: watch::Receiver<bool>,
+    ) {
+        let options = RunnerOptions {
+            concurrency: self.inner.config.concurrency,
+            deadline: self.inner.config.max_duration.map(|d| Instant::now() + d),
+        };
+        let mut tally = match store.results(&id) {
+            Ok(results) => Tally::of(plan.suite(), &results),
+            Err(e) => Err(e.into()),
+        };
+        let outcome = match &mut tally {
+            Ok(tally) => {
+                let mut publish = |result: &crate::run_store::StoredResult| {
+                    if tally.add(result).unwrap_or(false)
+                        && let Ok(statistics) = tally.statistics()
+                    {
+                        status.send_modify(|s| s.statistics = statistics);
+                    }
+                };
+                runner::execute(
+                    &plan,
+                    &judge,
+                    &store,
+                    &id,
+                    options,
+                    &mut cancel,
+                    &mut publish,
+                )
+                .await
+            }
+            Err(e) => Err(EngineError::Internal(e.to_string())),
+        };
+        let (state, error) = match outcome {
+            Ok(Finish::Completed) => (RunState::Succeeded, None),
+            Ok(Finish::Cancelled) => (RunState::Cancelled, None),
+            Err(e) => {
+                tracing::warn!(run = %id, error = %e, "evaluation run failed");
+                (RunState::Failed, Some(e.to_string()))
+            }
+        };
+        let finished = {
+            let store = store.clone();
+            let id = id.clone();
+            tokio::task::spawn_blocking(move || -> Result<RunSummary, EngineError> {
+                store.finish(&id, state, error.as_deref())?;
+                Ok(stored_summary(&store, &id)?.2)
+            })
+            .await
+        };
+        match finished {
+            Ok(Ok(summary)) => {
+                status.send_replace(summary);
+            }
+            Ok(Err(e)) => {
+                tracing::error!(run = %id, error = %e, "cannot record the end of a run");
+                status.send_modify(|s| {
+                    s.state = RunState::Failed;
+                    s.error = Some(format!("cannot record the end of the run: {e}"));
+                });
+            }
+            Err(e) => {
+                tracing::error!(run = %id, error = %e, "run store task failed");
+                status.send_modify(|s| {
+                    s.state = RunState::Failed;
+                    s.error = Some("the run store task failed; see the server log".into());
+                });
+            }
+        }
+        self.active().remove(&id);
+    }
+
+    /// The current state of a run.
+    pub async fn get(&self, id: &str) -> Result<RunSummary, EngineError> {
+        check_run_id("run_id", id)?;
+        if let Some(active) = self.active().get(id) {
+            return Ok(active.status.borrow().clone());
+        }
+        let manager = self.clone();
+        let id = id.to_string();
+        tokio::task::spawn_blocking(move || {
+            let store = manager.existing_store(&id)?;
+            Ok(stored_summary(&store, &id)?.2)
+        })
+        .await
+        .map_err(|e| EngineError::Internal(format!("run store task: {e}")))?
+    }
+
+    /// A receiver of the run's summaries: the current one, then one per change until the run
+    /// ends (the sender is dropped then). A run that is not active here yields its stored
+    /// state once.
+    pub async fn watch(&self, id: &str) -> Result<watch::Receiver<RunSummary>, EngineError> {
+        check_run_id("run_id", id)?;
+        if let Some(active) = self.active().get(id) {
+            let mut rx = active.status.clone();
+            rx.mark_changed();
+            return Ok(rx);
+        }
+        let summary = self.get(id).await?;
+        let (_tx, mut rx) = watch::channel(summary);
+        rx.mark_changed();
+        Ok(rx)
+    }
+
+    /// Stops a run; its finished results stay stored and it can be resumed. Cancelling a run
+    /// that already ended returns it unchanged.
+    pub async fn cancel(&self, id: &str) -> Result<RunSummary, EngineError> {
+        check_run_id("run_id", id)?;
+        let active = self
+            .active()
+            .get(id)
+            .map(|a| (a.cancel.clone(), a.status.clone()));
+        if let Some((cancel, mut status)) = active {
+            let _ = cancel.send(true);
+            let ended = tokio::time::timeout(CANCEL_WAIT, async {
+                loop {
+                    if status.borrow_and_update().state.is_terminal() {
+                        return;
+                    }
+                    if status.changed().await.is_err() {
+                        return;
+                    }
+                }
+            })
+            .await;
+            if ended.is_err() {
+                return Err(EngineError::DeadlineExceeded {
+                    stage: format!("waiting for run `{id}` to stop"),
+                });
+            }
+            return Ok(status.borrow().clone());
+        }
+        let manager = self.clone();
+        let id = id.to_string();
+        tokio::task::spawn_blocking(move || {
+            let store = manager.existing_store(&id)?;
+            let record = store.get_run(&id)?;
+            if record.state == RunState::Pending || record.is_interrupted() {
+                store.finish(&id, RunState::Cancelled, None)?;
+            }
+            Ok(stored_summary(&store, &id)?.2)
+        })
+        .await
+        .map_err(|e| EngineError::Internal(format!("run store task: {e}")))?
+    }
+}
+
+struct Prepared {
+    id: String,
+    plan: RunPlan,
+    store: Arc<RunStore>,
+    summary: RunSummary,
+}
+
+fn describe_models(models: &[ModelVersion]) -> String {
+    models
+        .iter()
+        .map(|m| {
+            format!(
+                "{} {} {}",
+                m.component,
+                m.name,
+                &m.sha256[..m.sha256.len().min(12)]
+            )
+        })
+        .collect::<Vec<_>>()
+        .join(", ")
+}

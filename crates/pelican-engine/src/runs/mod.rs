@@ -1,0 +1,35 @@
+//! Evaluation runs (report Sec. 4.6): a suite's policies imagined on shared initial conditions,
+//! judged by the evaluator, stored item by item, summarised into the ranking table and checked
+//! against the suite's gates.
+//!
+//! Module map:
+//! - [`dataset`]: reader of `pelican-sim/episodes-v1` episode folders (initial frames, joint
+//!   rows, ground truth), by byte range.
+//! - [`plan`]: suite -> [`plan::RunPlan`] of checked [`plan::ValidCondition`] work items
+//!   (matched-action protocol: condition c is the same initial condition for every policy).
+//! - [`judge`]: [`judge::ConditionJudge`], what a run needs per item, and [`judge::ModelJudge`]
+//!   on the world model and the evaluator.
+//! - [`runner`]: executes pending items with bounded concurrency, storing each as it finishes;
+//!   cancellation and deadlines.
+//! - [`summary`]: per-policy estimates with Wilson intervals, the ranking table (reusing
+//!   [`crate::ranking`]), unresolved neighbours and gates, from stored results.
+//! - [`gates`]: CI gate verdicts (no_regression by an exact McNemar test).
+//! - [`manager`]: [`manager::RunManager`], start / get / watch / cancel for the server and the
+//!   CLI.
+//! - [`report`]: a run as a `pelican_report::Report` and manifest.
+
+pub mod dataset;
+pub mod gates;
+pub mod judge;
+pub mod manager;
+pub mod plan;
+pub mod report;
+pub mod runner;
+pub mod summary;
+#[cfg(test)]
+mod tests;
+
+pub use judge::{ConditionJudge, JudgedOutcome, ModelJudge};
+pub use manager::{RunBackends, RunManager, RunManagerConfig, SuiteSource};
+pub use plan::{RunPlan, TaskSettings, ValidCondition};
+pub use summary::{RunStatistics, RunSummary, Tally};

@@ -1,0 +1,50 @@
+#!/usr/bin/env bash
+# Reproduces every demo model in models/demo/ from a fresh clone on a 2-core CPU (not run in
+# CI). Each stage is resumable: rerunning the script skips finished work. Logs go to
+# models/demo/logs/. Seeds are fixed in the commands and in world_model_train.json.
+set -euo pipefail
+cd "$(dirname "$0")/../.."
+
+DATA=${PELICAN_DEMO_DATA:-target/demo-data}
+OUT=models/demo
+LOGS=$OUT/logs
+BIN=target/release/pelican
+mkdir -p "$DATA" "$LOGS"
+
+cargo build --release -p pelican-cli
+
+# 1. Reference-world episodes (disjoint seed ranges per split).
+[ -f "$DATA/train/manifest.json" ] ||
+  $BIN sim generate --task pick_place --episodes 2400 --split train --out "$DATA/train"
+[ -f "$DATA/validation/manifest.json" ] ||
+  $BIN sim generate --task pick_place --episodes 300 --split validation --out "$DATA/validation"
+
+# 2. World model: patch tokenizer fitted on the episodes, then bidirectional flow matching,
+#    causal teacher forcing and 4-step ODE distillation (report Sec. 3.1 and 3.4).
+$BIN train world-model --config $OUT/world_model_train.json --episodes "$DATA/train" \
+  --out "$DATA/world_model" 2>&1 | tee "$LOGS/world_model.log"
+LAST=$(ls -d "$DATA"/world_model/*_ode_distillation)
+mkdir -p $OUT/world_model
+cp "$LAST"/{config.json,model.safetensors,buffers.safetensors,tasks.json} $OUT/world_model/
+rm -rf $OUT/world_model/tokenizer && cp -r "$LAST/tokenizer" $OUT/world_model/tokenizer
+for stage in "$DATA"/world_model/*_*/; do
+  [ -f "$stage/loss.jsonl" ] && cp "$stage/loss.jsonl" "$LOGS/world_model_$(basename "$stage").loss.jsonl"
+done
+
+# 3. Evaluator: a Qwen3-VL-architecture model trained from scratch on simulator videos.
+$BIN train evaluator --stage full --data "$DATA/train" --val-data "$DATA/validation" \
+  --out $OUT/evaluator --seed 0 2>&1 | tee "$LOGS/evaluator_full.log"
+
+# 4. World-model videos of the episodes' own actions, labelled by the simulator, and the LoRA
+#    adapter fine-tuned on them (report Sec. 4.1).
+[ -f "$DATA/train_imagined/manifest.json" ] ||
+  $BIN imagine --episodes "$DATA/train" --world-model $OUT/world_model --limit 600 \
+    --out "$DATA/train_imagined" --seed 1
+[ -f "$DATA/validation_imagined/manifest.json" ] ||
+  $BIN imagine --episodes "$DATA/validation" --world-model $OUT/world_model --limit 150 \
+    --out "$DATA/validation_imagined" --seed 2
+$BIN train evaluator --stage lora --base $OUT/evaluator --data "$DATA/train_imagined" \
+  --val-data "$DATA/validation_imagined" --out $OUT/evaluator_lora --seed 0 \
+  2>&1 | tee "$LOGS/evaluator_lora.log"
+
+du -sh $OUT

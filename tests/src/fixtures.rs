@@ -1,0 +1,156 @@
+//! Fixtures for end-to-end tests: a tiny random world-model checkpoint (a `DitConfig::tiny()`
+//! DiT with unified 28-d actions and a fitted `PatchTokenizer`), the tiny evaluator fixture,
+//! and Panda requests that fit them.
+
+use std::path::{Path, PathBuf};
+
+use candle_core::{Device, Tensor};
+use pelican_embodiment::CameraSpec;
+use pelican_engine::embodiment::Embodiments;
+use pelican_engine::evaluator::EvaluatorPaths;
+use pelican_engine::world_model::{TASKS_FILE, TOKENIZER_DIR};
+use pelican_models::evaluator::heads::EvaluatorHeads;
+use pelican_models::tokenizer::PatchTokenizer;
+use pelican_models::tokenizer::patch::PatchTokenizerConfig;
+use pelican_models::world_model::{DitConfig, Params, WorldModel};
+use pelican_proto::v1;
+
+/// Frame size of the tiny checkpoint's clips.
+pub const SIZE: u32 = 64;
+/// Rows per candidate (1 + 4: one latent frame after the conditioning one).
+pub const ROWS: usize = 5;
+/// The tiny checkpoint's task table.
+pub const TASKS: [&str; 3] = ["pick up the cube", "open the drawer", "push the block"];
+
+/// The tiny evaluator fixture of pelican-models (a random Qwen3-VL and a LoRA adapter, from
+/// `tools/fixtures/evaluator/gen_qwen3vl_fixtures.py`).
+pub fn tiny_evaluator_dir() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../crates/pelican-models/tests/fixtures/evaluator/tiny_a")
+}
+
+/// The fixture evaluator with its adapter, and heads from `heads`.
+pub fn tiny_evaluator_paths(heads: &Path) -> EvaluatorPaths {
+    EvaluatorPaths {
+        model_dir: tiny_evaluator_dir().join("model"),
+        adapter_dir: Some(tiny_evaluator_dir().join("adapter")),
+        heads_dir: Some(heads.to_path_buf()),
+    }
+}
+
+/// Heads with small deterministic weights of the fixture's hidden size (64).
+pub fn write_tiny_heads(dir: &Path) {
+    let d = 64;
+    let w = |seed: usize, n: usize| -> Vec<f32> {
+        (0..n)
+            .map(|i| (((i * 7 + seed * 13) % 11) as f32 - 5.0) * 0.05)
+            .collect()
+    };
+    EvaluatorHeads::new(
+        d,
+        (w(1, d), 0.1),
+        (w(2, 5 * d), vec![0.0, 0.1, 0.2, -0.1, 0.3]),
+        (w(3, d), -0.2),
+    )
+    .expect("heads")
+    .save(dir)
+    .expect("save heads");
+}
+
+/// Writes a random tiny checkpoint with the layout `WorldModelHandle::load` reads.
+pub fn write_tiny_world_model(dir: &Path) {
+    let mut cfg = DitConfig::tiny();
+    let action = cfg.action.as_mut().expect("tiny has action values");
+    action.action_dim = 28;
+    action.delta_scale = vec![1.0; 28];
+    let model = WorldModel::new(&cfg, &Params::new(3, &Device::Cpu)).expect("tiny model");
+    // Random values everywhere, so zero-initialised pathways (FiLM, context, AdaLN) act on
+    // the output as after training.
+    {
+        let data = model.params().varmap().data().lock().expect("varmap");
+        for var in data.values() {
+            let noise = Tensor::randn(0f32, 0.05, var.dims(), &Device::Cpu).expect("noise");
+            var.set(&(var.as_tensor() + noise).expect("add"))
+                .expect("set");
+        }
+    }
+    pelican_models::train::save_model(dir, &model).expect("save the model");
+    std::fs::write(dir.join(TASKS_FILE), serde_json_tasks()).expect("tasks.json");
+    let videos: Vec<Tensor> = (0..3)
+        .map(|_| {
+            Tensor::rand(
+                -1f32,
+                1f32,
+                (1, 3, ROWS, SIZE as usize, SIZE as usize),
+                &Device::Cpu,
+            )
+            .expect("video")
+        })
+        .collect();
+    let tokenizer = PatchTokenizer::fit(
+        PatchTokenizerConfig {
+            latent_channels: cfg.latent_channels,
+            ..PatchTokenizerConfig::default()
+        },
+        &videos,
+    )
+    .expect("fit the tokenizer");
+    tokenizer
+        .save(&dir.join(TOKENIZER_DIR))
+        .expect("save the tokenizer");
+}
+
+fn serde_json_tasks() -> String {
+    let quoted: Vec<String> = TASKS.iter().map(|t| format!("\"{t}\"")).collect();
+    format!("[{}]", quoted.join(", "))
+}
+
+/// The Panda's first registry camera scaled to SIZE x SIZE pixels.
+pub fn small_camera(emb: &Embodiments) -> v1::Camera {
+    let robot = emb.registry().get("franka_panda").unwrap();
+    let spec: CameraSpec = robot.cameras().values().next().unwrap().spec().clone();
+    let (sx, sy) = (
+        f64::from(SIZE) / f64::from(spec.width),
+        f64::from(SIZE) / f64::from(spec.height),
+    );
+    v1::Camera {
+        registry_name: String::new(),
+        intrinsics: Some(v1::CameraIntrinsics {
+            fx: spec.fx * sx,
+            fy: spec.fy * sy,
+            cx: spec.cx * sx,
+            cy: spec.cy * sy,
+            width: SIZE,
+            height: SIZE,
+        }),
+        t_cam: spec.t_cam,
+        distortion: spec.distortion.unwrap_or_default(),
+    }
+}
+
+/// Panda rows in URDF joint order; candidate `m` sweeps joints 1 and 4 at its own speed
+/// (joint 4 stays below its upper limit -0.07 for up to 5 rows).
+pub fn panda_trajectory(m: usize, rows: usize) -> v1::ActionTrajectory {
+    let values = (0..rows)
+        .flat_map(|t| {
+            let s = t as f64 * 0.05 * (1 + m % 8) as f64;
+            [s, -0.3, 0.0, -2.0 + s, 0.0, 1.8, 0.8, 0.03]
+        })
+        .collect();
+    v1::ActionTrajectory {
+        layout: v1::ActionLayout::UrdfJointOrder as i32,
+        row_width: 8,
+        values,
+        clamp_to_limits: false,
+    }
+}
+
+pub fn initial_frame(size: u32) -> v1::Image {
+    v1::Image {
+        data: Some(v1::image::Data::Raw(v1::RawImage {
+            width: size,
+            height: size,
+            rgb8: (0..size * size * 3).map(|i| (i % 251) as u8).collect(),
+        })),
+    }
+}
