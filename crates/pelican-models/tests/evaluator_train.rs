@@ -101,28 +101,53 @@ fn check_gradients(t: &EvaluatorTrainer, names: &[&str], eps: f64) {
     for name in names {
         let v: &Var = vars.get(*name).unwrap_or_else(|| panic!("no var {name}"));
         let g = grads.get(v.as_tensor()).unwrap().detach();
-        let gn = g.sqr().unwrap().sum_all().unwrap().to_scalar::<f32>().unwrap().sqrt();
+        let gn = g
+            .sqr()
+            .unwrap()
+            .sum_all()
+            .unwrap()
+            .to_scalar::<f32>()
+            .unwrap()
+            .sqrt();
         assert!(gn > 0.0, "{name}: zero gradient");
         let n = g.elem_count();
         let r: Vec<f32> = (0..n).map(|i| ((i as f32) * 12.9898 + 1.0).sin()).collect();
         let r = Tensor::from_vec(r, g.dims(), &Device::Cpu).unwrap();
-        let rn = r.sqr().unwrap().sum_all().unwrap().to_scalar::<f32>().unwrap().sqrt();
+        let rn = r
+            .sqr()
+            .unwrap()
+            .sum_all()
+            .unwrap()
+            .to_scalar::<f32>()
+            .unwrap()
+            .sqrt();
         let d = ((g.affine(1.0 / f64::from(gn), 0.0).unwrap()
             + r.affine(0.5 / f64::from(rn), 0.0).unwrap())
         .unwrap()
             * std::f64::consts::FRAC_1_SQRT_2)
             .unwrap();
-        let analytic: f64 = f64::from((&g * &d).unwrap().sum_all().unwrap().to_scalar::<f32>().unwrap());
+        let analytic: f64 = f64::from(
+            (&g * &d)
+                .unwrap()
+                .sum_all()
+                .unwrap()
+                .to_scalar::<f32>()
+                .unwrap(),
+        );
         let w0 = v.as_tensor().detach().copy().unwrap();
         let eval = |sign: f64| -> f64 {
-            v.set(&(&w0 + d.affine(sign * eps, 0.0).unwrap()).unwrap()).unwrap();
+            v.set(&(&w0 + d.affine(sign * eps, 0.0).unwrap()).unwrap())
+                .unwrap();
             f64::from(t.loss(&clips).unwrap().total.to_scalar::<f32>().unwrap())
         };
         let numeric = (eval(1.0) - eval(-1.0)) / (2.0 * eps);
         v.set(&w0).unwrap();
         let rel = (numeric - analytic).abs() / analytic.abs().max(1e-3);
         println!("{name}: analytic {analytic:.6e} numeric {numeric:.6e} rel {rel:.2e}");
-        assert!(rel < 3e-2, "{name}: analytic {analytic} vs numeric {numeric}");
+        assert!(
+            rel < 3e-2,
+            "{name}: analytic {analytic} vs numeric {numeric}"
+        );
     }
 }
 
@@ -211,7 +236,14 @@ fn assert_served_like_trained(t: &EvaluatorTrainer, evaluator: &Evaluator, set: 
     let inference = t.head_outputs(&prompts, false).unwrap();
     let mut worst = 0f64;
     for ((s, a), b) in scores.iter().zip(&trained).zip(&inference) {
-        for (x, y) in [(s.q, a.q), (s.p, a.p), (s.a, a.a), (s.q, b.q), (s.p, b.p), (s.a, b.a)] {
+        for (x, y) in [
+            (s.q, a.q),
+            (s.p, a.p),
+            (s.a, a.a),
+            (s.q, b.q),
+            (s.p, b.p),
+            (s.a, b.a),
+        ] {
             worst = worst.max((x - y).abs());
         }
     }
@@ -231,13 +263,9 @@ fn full_training_lowers_the_loss_and_the_folder_serves() {
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("evaluator");
     // Four training episodes in batches of four, no corruption: every step sees the whole
-    // set, so the loss of that set must fall.
-    let mut cfg = config(EvaluatorStage::Full, 40, 4);
-    cfg.optimizer.lr = 1e-2;
+    // set, so the loss of that set must fall, success included (which needs the video).
+    let mut cfg = config(EvaluatorStage::Full, 60, 4);
     cfg.invalid_rate = 0.0;
-    if let Ok(v) = std::env::var("EXP_STD") { cfg.model.initializer_range = v.parse().unwrap(); }
-    if let Ok(v) = std::env::var("EXP_LR") { cfg.optimizer.lr = v.parse().unwrap(); }
-    if let Ok(v) = std::env::var("EXP_STEPS") { cfg.steps = v.parse().unwrap(); }
     let mut t = EvaluatorTrainer::new(cfg, &out, None, vec![set(4, 1)], vec![set(4, 2)]).unwrap();
     let probe = t.batch(1).unwrap();
     let l0 = t.loss(&probe).unwrap();
@@ -252,10 +280,23 @@ fn full_training_lowers_the_loss_and_the_folder_serves() {
     );
     assert!(after < 0.8 * before, "loss {before} -> {after}");
     assert!(l1.progress < l0.progress && l1.validity < l0.validity);
+    assert!(
+        l1.success < 0.6,
+        "success loss {} -> {}: the video is not used",
+        l0.success,
+        l1.success
+    );
     let report = t.validate().unwrap().expect("held-out episodes");
     assert_eq!(report.episodes, 4);
     assert_eq!(report.clips, 8);
-    assert!(report.q.iter().chain(&report.p).chain(&report.a).all(|x| x.is_finite()));
+    assert!(
+        report
+            .q
+            .iter()
+            .chain(&report.p)
+            .chain(&report.a)
+            .all(|x| x.is_finite())
+    );
 
     // The folder is what `pelican serve --evaluator DIR` loads.
     for f in [
@@ -271,10 +312,17 @@ fn full_training_lowers_the_loss_and_the_folder_serves() {
     ] {
         assert!(out.join(f).is_file(), "{f} missing");
     }
-    let names: Vec<String> = tensors(&out.join("model.safetensors")).into_keys().collect();
-    assert!(names.iter().all(|n| n.starts_with("model.visual.") || n.starts_with("model.language_model.")));
+    let names: Vec<String> = tensors(&out.join("model.safetensors"))
+        .into_keys()
+        .collect();
+    assert!(
+        names
+            .iter()
+            .all(|n| n.starts_with("model.visual.") || n.starts_with("model.language_model."))
+    );
     let cfg: pelican_models::evaluator::EvaluatorConfig =
-        serde_json::from_str(&std::fs::read_to_string(out.join("evaluator.json")).unwrap()).unwrap();
+        serde_json::from_str(&std::fs::read_to_string(out.join("evaluator.json")).unwrap())
+            .unwrap();
     assert_eq!(cfg.video_fps, 4.0);
     assert_eq!(&cfg, t.evaluator_config());
     let evaluator = Evaluator::load(&out, None, &out, cfg, DType::F32, &Device::Cpu).unwrap();
@@ -304,15 +352,24 @@ fn lora_stage_writes_a_peft_adapter_that_serves() {
     let saved = tensors(&adapter_dir.join("adapter_model.safetensors"));
     assert_eq!(saved.len(), 2 * 7 * 2);
     let re = |k: &str| {
-        let rest = k.strip_prefix("base_model.model.model.language_model.layers.").unwrap();
+        let rest = k
+            .strip_prefix("base_model.model.model.language_model.layers.")
+            .unwrap();
         let (layer, module) = rest.split_once('.').unwrap();
         layer.parse::<usize>().unwrap() < 2
             && [
-                "self_attn.q_proj", "self_attn.k_proj", "self_attn.v_proj", "self_attn.o_proj",
-                "mlp.gate_proj", "mlp.up_proj", "mlp.down_proj",
+                "self_attn.q_proj",
+                "self_attn.k_proj",
+                "self_attn.v_proj",
+                "self_attn.o_proj",
+                "mlp.gate_proj",
+                "mlp.up_proj",
+                "mlp.down_proj",
             ]
             .iter()
-            .any(|m| module == format!("{m}.lora_A.weight") || module == format!("{m}.lora_B.weight"))
+            .any(|m| {
+                module == format!("{m}.lora_A.weight") || module == format!("{m}.lora_B.weight")
+            })
     };
     for (k, v) in &saved {
         assert!(re(k), "unexpected key {k}");
@@ -325,7 +382,14 @@ fn lora_stage_writes_a_peft_adapter_that_serves() {
     let b_norm: f32 = saved
         .iter()
         .filter(|(k, _)| k.ends_with("lora_B.weight"))
-        .map(|(_, v)| v.sqr().unwrap().sum_all().unwrap().to_scalar::<f32>().unwrap())
+        .map(|(_, v)| {
+            v.sqr()
+                .unwrap()
+                .sum_all()
+                .unwrap()
+                .to_scalar::<f32>()
+                .unwrap()
+        })
         .sum();
     assert!(b_norm > 0.0, "the adapter did not move");
     let adapter = LoraAdapter::load(&adapter_dir).unwrap();
@@ -338,9 +402,15 @@ fn lora_stage_writes_a_peft_adapter_that_serves() {
         tensors(&base.join("model.safetensors")).len()
     );
     let cfg = t.evaluator_config().clone();
-    let evaluator =
-        Evaluator::load(&base, Some(&adapter_dir), &adapter_dir, cfg, DType::F32, &Device::Cpu)
-            .unwrap();
+    let evaluator = Evaluator::load(
+        &base,
+        Some(&adapter_dir),
+        &adapter_dir,
+        cfg,
+        DType::F32,
+        &Device::Cpu,
+    )
+    .unwrap();
     assert_eq!(evaluator.lora_report().unwrap().patched.len(), 14);
     let (val, _) = val_videos(3);
     assert_served_like_trained(&t, &evaluator, &val);
@@ -355,7 +425,11 @@ fn same_seed_gives_identical_weights() {
         cfg.seed = seed;
         let mut t = trainer(cfg, &out, None);
         let losses = run(&mut t);
-        (tensors(&out.join("model.safetensors")), tensors(&out.join("heads.safetensors")), losses)
+        (
+            tensors(&out.join("model.safetensors")),
+            tensors(&out.join("heads.safetensors")),
+            losses,
+        )
     };
     let (a, ha, la) = train("a", 7);
     let (b, hb, lb) = train("b", 7);
@@ -391,7 +465,11 @@ fn rerunning_resumes_where_the_checkpoint_left_off() {
     let tail = run(&mut second);
     assert_eq!(head.len() + tail.len(), 4);
     assert_eq!([head, tail].concat(), all);
-    for file in ["model.safetensors", "heads.safetensors", "optimizer.safetensors"] {
+    for file in [
+        "model.safetensors",
+        "heads.safetensors",
+        "optimizer.safetensors",
+    ] {
         let a = tensors(&straight.join(file));
         let b = tensors(&resumed.join(file));
         for (k, v) in &a {

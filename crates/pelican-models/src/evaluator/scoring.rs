@@ -294,15 +294,16 @@ pub fn batch_last_hidden(
             r
         })
         .collect();
-    let cat_pixels = |get: &dyn Fn(&ProcessedPrompt) -> &Vec<f32>| -> Result<Option<Tensor>, EvaluatorError> {
-        let all: Vec<f32> = batch.iter().flat_map(|p| get(p).iter().copied()).collect();
-        if all.is_empty() {
-            return Ok(None);
-        }
-        let d = batch[0].patch_dim;
-        let n = all.len() / d;
-        Ok(Some(Tensor::from_vec(all, (n, d), device)?))
-    };
+    let cat_pixels =
+        |get: &dyn Fn(&ProcessedPrompt) -> &Vec<f32>| -> Result<Option<Tensor>, EvaluatorError> {
+            let all: Vec<f32> = batch.iter().flat_map(|p| get(p).iter().copied()).collect();
+            if all.is_empty() {
+                return Ok(None);
+            }
+            let d = batch[0].patch_dim;
+            let n = all.len() / d;
+            Ok(Some(Tensor::from_vec(all, (n, d), device)?))
+        };
     let inputs = ModelInputs {
         input_ids: rows,
         pixel_values: cat_pixels(&|p| &p.pixel_values)?,
@@ -339,7 +340,6 @@ pub fn batch_last_hidden(
         .collect::<Result<Vec<_>, _>>()?;
     Ok(Tensor::stack(&rows, 0)?)
 }
-
 
 /// Length of the longest common prefix of all rows that holds no visual placeholder: it ends
 /// at the first token where rows differ or where a row has an image / video token.

@@ -100,9 +100,7 @@ impl VisionBlock {
                 .contiguous()?;
             let dtype = t.dtype();
             let t = t.to_dtype(DType::F32)?.unsqueeze(0)?;
-            rope(&t, cos, sin)?
-                .squeeze(0)?
-                .to_dtype(dtype)
+            rope(&t, cos, sin)?.squeeze(0)?.to_dtype(dtype)
         };
         let q = rot(0)?;
         let k = rot(1)?;

@@ -337,13 +337,11 @@ pub fn corrupt(
         return frames.iter().rev().cloned().collect();
     }
     match (kind, partner) {
-        (Corruption::Splice, Some(other)) if other.len() == n && other[0].width == frames[0].width => {
+        (Corruption::Splice, Some(other))
+            if other.len() == n && other[0].width == frames[0].width =>
+        {
             let cut = rng.random_range(n / 3..=(2 * n / 3).max(n / 3));
-            frames[..cut]
-                .iter()
-                .chain(&other[cut..])
-                .cloned()
-                .collect()
+            frames[..cut].iter().chain(&other[cut..]).cloned().collect()
         }
         (Corruption::Stall, _) => {
             let k = rng.random_range(n / 4..=(n / 2).max(n / 4)).max(1);
@@ -388,14 +386,26 @@ pub fn synthetic_set(episodes: usize, frames: usize, side: usize, seed: u64) -> 
     let plate = (side / 5).max(3) as f64;
     for e in 0..episodes {
         let success = e % 2 == 0;
-        let start = (rng.random_range(0.1..0.4) * s, rng.random_range(0.1..0.9) * s);
-        let goal = (rng.random_range(0.6..0.85) * s, rng.random_range(0.15..0.85) * s);
+        let start = (
+            rng.random_range(0.1..0.4) * s,
+            rng.random_range(0.1..0.9) * s,
+        );
+        let goal = (
+            rng.random_range(0.6..0.85) * s,
+            rng.random_range(0.15..0.85) * s,
+        );
         // Failures cover part of the way, or go somewhere else.
         let (reach, end) = if success {
             (1.0, goal)
         } else if rng.random::<bool>() {
             let f = rng.random_range(0.0..0.9);
-            (f, (start.0 + f * (goal.0 - start.0), start.1 + f * (goal.1 - start.1)))
+            (
+                f,
+                (
+                    start.0 + f * (goal.0 - start.0),
+                    start.1 + f * (goal.1 - start.1),
+                ),
+            )
         } else {
             (0.5, (goal.0, (goal.1 + 0.45 * s) % s))
         };
@@ -410,11 +420,15 @@ pub fn synthetic_set(episodes: usize, frames: usize, side: usize, seed: u64) -> 
             } else {
                 0.0
             };
-            let (cx, cy) = (start.0 + t * (end.0 - start.0), start.1 + t * (end.1 - start.1));
+            let (cx, cy) = (
+                start.0 + t * (end.0 - start.0),
+                start.1 + t * (end.1 - start.1),
+            );
             for y in 0..side {
                 for x in 0..side {
                     let (fx, fy) = (x as f64 + 0.5, y as f64 + 0.5);
-                    let on = |px: f64, py: f64, r: f64| (fx - px).abs() <= r && (fy - py).abs() <= r;
+                    let on =
+                        |px: f64, py: f64, r: f64| (fx - px).abs() <= r && (fy - py).abs() <= r;
                     let px = if on(cx, cy, cube / 2.0) {
                         [220, 40, 30]
                     } else if on(goal.0, goal.1, plate / 2.0) {

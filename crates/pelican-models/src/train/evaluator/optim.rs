@@ -186,7 +186,11 @@ impl AdamW {
                 if x.dims() != s.var.dims() {
                     return Err(ckpt_err(
                         path,
-                        format!("{key} has shape {:?}, expected {:?}", x.dims(), s.var.dims()),
+                        format!(
+                            "{key} has shape {:?}, expected {:?}",
+                            x.dims(),
+                            s.var.dims()
+                        ),
                     ));
                 }
                 Ok(x.to_device(s.var.device())?)
@@ -197,7 +201,12 @@ impl AdamW {
         let step = t
             .remove("step")
             .ok_or_else(|| ckpt_err(path, "missing step"))?;
-        self.step = step.flatten_all()?.to_vec1::<f32>()?.first().copied().unwrap_or(0.0) as u64;
+        self.step = step
+            .flatten_all()?
+            .to_vec1::<f32>()?
+            .first()
+            .copied()
+            .unwrap_or(0.0) as u64;
         Ok(())
     }
 }

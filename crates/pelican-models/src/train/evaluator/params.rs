@@ -94,7 +94,10 @@ impl ModelParams {
             return Err(config_err("lora_rank", "must be positive"));
         }
         if !(alpha.is_finite() && alpha > 0.0) {
-            return Err(config_err("lora_alpha", format!("{alpha} must be positive")));
+            return Err(config_err(
+                "lora_alpha",
+                format!("{alpha} must be positive"),
+            ));
         }
         let mut modules = BTreeMap::new();
         for m in lora_modules(cfg) {
@@ -284,14 +287,22 @@ pub struct HeadLogits {
     pub validity: Tensor,
 }
 
-const HEAD_SHAPES: [(&str, usize); 3] = [("success", 1), ("progress", PROGRESS_LEVELS), ("validity", 1)];
+const HEAD_SHAPES: [(&str, usize); 3] = [
+    ("success", 1),
+    ("progress", PROGRESS_LEVELS),
+    ("validity", 1),
+];
 
 impl HeadVars {
     /// Fresh heads: weights ~ N(0, std), biases 0.
     pub fn init(hidden: usize, std: f64, seed: u64) -> Result<Self> {
         let mut vars = BTreeMap::new();
         for (name, outputs) in HEAD_SHAPES {
-            let w = normal(&mut named_rng(seed, &format!("heads.{name}")), outputs * hidden, std);
+            let w = normal(
+                &mut named_rng(seed, &format!("heads.{name}")),
+                outputs * hidden,
+                std,
+            );
             vars.insert(
                 format!("{name}.weight"),
                 Var::from_vec(w, (outputs, hidden), &Device::Cpu)?,

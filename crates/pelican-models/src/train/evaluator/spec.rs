@@ -228,7 +228,10 @@ impl ModelSpec {
             "transformers_version": "5.27.1"
         });
         let evaluator_json = serde_json::to_string_pretty(evaluator).map_err(|e| {
-            config_err("evaluator.json", format!("cannot serialise the config: {e}"))
+            config_err(
+                "evaluator.json",
+                format!("cannot serialise the config: {e}"),
+            )
         })?;
         let files: [(&str, String); 9] = [
             ("config.json", pretty(&self.hf_config()?)),
@@ -315,10 +318,10 @@ pub fn parameters(cfg: &Qwen3VlConfig) -> Vec<(String, Vec<usize>, Init)> {
         Init::Normal,
     );
     let linear = |add: &mut dyn FnMut(String, Vec<usize>, Init),
-                      name: String,
-                      inp: usize,
-                      outp: usize,
-                      bias: bool| {
+                  name: String,
+                  inp: usize,
+                  outp: usize,
+                  bias: bool| {
         add(format!("{name}.weight"), vec![outp, inp], Init::Normal);
         if bias {
             add(format!("{name}.bias"), vec![outp], Init::Zeros);
@@ -355,7 +358,13 @@ pub fn parameters(cfg: &Qwen3VlConfig) -> Vec<(String, Vec<usize>, Init)> {
     let merger = |add: &mut dyn FnMut(String, Vec<usize>, Init), m: String, norm_dim| {
         norm(add, format!("{m}.norm"), norm_dim, true);
         linear(add, format!("{m}.linear_fc1"), merged, merged, true);
-        linear(add, format!("{m}.linear_fc2"), merged, v.out_hidden_size, true);
+        linear(
+            add,
+            format!("{m}.linear_fc2"),
+            merged,
+            v.out_hidden_size,
+            true,
+        );
     };
     merger(&mut add, format!("{p}.merger"), d);
     for j in 0..v.deepstack_visual_indexes.len() {

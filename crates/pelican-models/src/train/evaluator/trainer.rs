@@ -38,7 +38,9 @@ use crate::evaluator::heads::PROGRESS_LEVELS;
 use crate::evaluator::model::read_checkpoint;
 use crate::evaluator::processor::ProcessedPrompt;
 use crate::evaluator::scoring::{batch_last_hidden, build_prompt};
-use crate::evaluator::{EvaluatorConfig, HeadOutputs, Qwen3VlConfig, Qwen3VlModel, Qwen3VlProcessor};
+use crate::evaluator::{
+    EvaluatorConfig, HeadOutputs, Qwen3VlConfig, Qwen3VlModel, Qwen3VlProcessor,
+};
 
 /// Training state file of an output folder.
 pub const STATE_FILE: &str = "train_state.json";
@@ -387,7 +389,10 @@ impl EvaluatorTrainer {
                 if saved != model_cfg {
                     return Err(config_err(
                         "model",
-                        format!("{}/config.json differs from the requested model", out.display()),
+                        format!(
+                            "{}/config.json differs from the requested model",
+                            out.display()
+                        ),
                     ));
                 }
                 let processor = Qwen3VlProcessor::load(out)?;
@@ -399,7 +404,10 @@ impl EvaluatorTrainer {
             }
             EvaluatorStage::Lora => {
                 let base = base.ok_or_else(|| {
-                    config_err("base", "stage lora needs --base (a stage-full model folder)")
+                    config_err(
+                        "base",
+                        "stage lora needs --base (a stage-full model folder)",
+                    )
                 })?;
                 let model_cfg = Qwen3VlConfig::from_dir(base)?;
                 let processor = Qwen3VlProcessor::load(base)?;
@@ -410,8 +418,13 @@ impl EvaluatorTrainer {
                     EvaluatorConfig::default()
                 };
                 let weights = read_checkpoint(base)?;
-                let params =
-                    ModelParams::lora(weights, &model_cfg, cfg.lora_rank, cfg.lora_alpha, cfg.seed)?;
+                let params = ModelParams::lora(
+                    weights,
+                    &model_cfg,
+                    cfg.lora_rank,
+                    cfg.lora_alpha,
+                    cfg.seed,
+                )?;
                 let hidden = model_cfg.text.hidden_size;
                 let heads = if base.join("heads.json").is_file() {
                     HeadVars::load(base, hidden)?
@@ -445,7 +458,10 @@ impl EvaluatorTrainer {
         }
         let pool = Pool::new(train_sets, val_sets, cfg.val_fraction);
         if pool.train.is_empty() {
-            return Err(config_err("data", "no training episodes left after the hold-out"));
+            return Err(config_err(
+                "data",
+                "no training episodes left after the hold-out",
+            ));
         }
         Ok(Self {
             cfg,
@@ -517,7 +533,11 @@ impl EvaluatorTrainer {
     }
 
     /// The prompt of `frames` of a dataset's task, as the evaluator builds it.
-    pub fn prompt(&self, set: &EpisodeSet, frames: &[crate::evaluator::RgbFrame]) -> Result<ProcessedPrompt> {
+    pub fn prompt(
+        &self,
+        set: &EpisodeSet,
+        frames: &[crate::evaluator::RgbFrame],
+    ) -> Result<ProcessedPrompt> {
         Ok(build_prompt(
             &self.processor,
             &self.eval_cfg,
@@ -599,13 +619,17 @@ impl EvaluatorTrainer {
 
     /// q, p, a of the clips by the training forward (`track`: through the variables and the
     /// differentiable ops) with the tensor heads.
-    pub fn head_outputs(&self, prompts: &[ProcessedPrompt], track: bool) -> Result<Vec<HeadOutputs>> {
+    pub fn head_outputs(
+        &self,
+        prompts: &[ProcessedPrompt],
+        track: bool,
+    ) -> Result<Vec<HeadOutputs>> {
         let logits = self.heads.logits(&self.hidden(prompts, track)?)?;
         let q: Vec<f32> = candle_nn::ops::sigmoid(&logits.success)?.to_vec1()?;
         let a: Vec<f32> = candle_nn::ops::sigmoid(&logits.validity)?.to_vec1()?;
-        let probs: Vec<Vec<f32>> = candle_nn::ops::softmax(&logits.progress, D::Minus1)?.to_vec2()?;
-        Ok(q
-            .iter()
+        let probs: Vec<Vec<f32>> =
+            candle_nn::ops::softmax(&logits.progress, D::Minus1)?.to_vec2()?;
+        Ok(q.iter()
             .zip(&a)
             .zip(&probs)
             .map(|((&q, &a), pr)| {
@@ -634,7 +658,11 @@ impl EvaluatorTrainer {
         let dev = hidden.device();
         let b = clips.len();
         let vec = |f: &dyn Fn(&Clip) -> f32| -> Result<Tensor> {
-            Ok(Tensor::from_vec(clips.iter().map(f).collect::<Vec<f32>>(), b, dev)?)
+            Ok(Tensor::from_vec(
+                clips.iter().map(f).collect::<Vec<f32>>(),
+                b,
+                dev,
+            )?)
         };
         let real = vec(&|c| if c.corruption.is_none() { 1.0 } else { 0.0 })?;
         let success = vec(&|c| f32::from(u8::from(c.labels.success)))?;
@@ -644,7 +672,11 @@ impl EvaluatorTrainer {
             onehot[i * PROGRESS_LEVELS + usize::from(c.labels.progress)] = 1.0;
         }
         let onehot = Tensor::from_vec(onehot, (b, PROGRESS_LEVELS), dev)?;
-        let n_real = clips.iter().filter(|c| c.corruption.is_none()).count().max(1) as f64;
+        let n_real = clips
+            .iter()
+            .filter(|c| c.corruption.is_none())
+            .count()
+            .max(1) as f64;
         let l_success = (bce_with_logits(&logits.success, &success)? * &real)?
             .sum_all()?
             .affine(1.0 / n_real, 0.0)?;
@@ -688,7 +720,10 @@ impl EvaluatorTrainer {
         if !progress.loss.is_finite() {
             return Err(config_err(
                 "lr",
-                format!("the loss became {} at step {step}; lower the learning rate", progress.loss),
+                format!(
+                    "the loss became {} at step {step}; lower the learning rate",
+                    progress.loss
+                ),
             ));
         }
         self.log(&progress)?;
@@ -700,7 +735,10 @@ impl EvaluatorTrainer {
 
     /// Trains up to `steps`, calling `progress` after each step (it returns false to stop
     /// early); a checkpoint is written at the end either way. Returns the step reached.
-    pub fn run(&mut self, progress: &mut dyn FnMut(&EvaluatorTrainProgress) -> bool) -> Result<u64> {
+    pub fn run(
+        &mut self,
+        progress: &mut dyn FnMut(&EvaluatorTrainProgress) -> bool,
+    ) -> Result<u64> {
         while !self.is_done() {
             let p = self.train_step()?;
             if !progress(&p) {
@@ -764,8 +802,8 @@ impl EvaluatorTrainer {
         let mut outputs = Vec::with_capacity(clips.len());
         for chunk in clips.chunks(self.cfg.batch_size) {
             let prompts: Vec<ProcessedPrompt> = chunk.iter().map(|c| c.prompt.clone()).collect();
-            let hidden = batch_last_hidden(&model, &self.processor, &prompts, true)?
-                .to_dtype(DType::F32)?;
+            let hidden =
+                batch_last_hidden(&model, &self.processor, &prompts, true)?.to_dtype(DType::F32)?;
             for row in hidden.to_vec2::<f32>()? {
                 outputs.push(heads.apply(&row)?);
             }
