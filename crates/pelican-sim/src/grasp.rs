@@ -2,8 +2,8 @@
 //! (clamped to the URDF limits, which a real arm cannot leave either). Objects move only
 //! through grasps:
 //!
-//! - **Attach.** On the step where a gripper *closes* (its normalised opening goes from
-//!   >= [`CLOSED_BELOW`] to below it), the nearest free cube whose centre lies within
+//! - **Attach.** On the step where a gripper *closes* (its normalised opening drops from at
+//!   least [`CLOSED_BELOW`] = 0.5 to below it), the nearest free cube whose centre lies within
 //!   [`GRASP_XY`] = 0.025 m horizontally and [`GRASP_Z`] = 0.03 m vertically of the TCP
 //!   (the point between the fingertips) attaches to that gripper. 0.025 m is a little under
 //!   half the cube edge: a TCP further off would close a finger on the cube's edge or miss it
@@ -12,7 +12,7 @@
 //! - **Carry.** A held cube keeps the offset to the TCP it had when grasped (translation only:
 //!   grasps are top-down with a fixed yaw, so cubes never rotate) and is pushed up so that it
 //!   never sinks into the table, the plate or a cube below its centre.
-//! - **Release.** When the gripper opens (opening back to >= [`CLOSED_BELOW`]) the cube is
+//! - **Release.** When the gripper opens (opening back to at least [`CLOSED_BELOW`]) the cube is
 //!   released and falls straight down onto the highest support under its footprint centre
 //!   (table, plate or another cube's top). Cubes whose support was removed fall too.
 //!

@@ -485,17 +485,30 @@ pub fn ik_row(task: &Task, seed: &[f64], targets: &[([f64; 3], f64)]) -> Result<
     if targets.len() != specs.len() {
         return Err(invalid(
             "targets",
-            format!("one per effector: {} expected, got {}", specs.len(), targets.len()),
+            format!(
+                "one per effector: {} expected, got {}",
+                specs.len(),
+                targets.len()
+            ),
         ));
     }
-    if let Some((p, _)) = targets.iter().find(|(p, g)| !(p.iter().all(|v| v.is_finite()) && g.is_finite())) {
+    if let Some((p, _)) = targets
+        .iter()
+        .find(|(p, g)| !(p.iter().all(|v| v.is_finite()) && g.is_finite()))
+    {
         return Err(invalid("targets", format!("must be finite, got {p:?}")));
     }
     let options = ik_options(task.robot());
     let mut q = seed.to_vec();
     model.check_row(0, &mut q, Clamp::Clamp)?;
     for (spec, &(target, opening)) in specs.iter().zip(targets) {
-        let sol = solve_ik(model, spec.tcp_link, &pose(task.robot(), target), &q, &options)?;
+        let sol = solve_ik(
+            model,
+            spec.tcp_link,
+            &pose(task.robot(), target),
+            &q,
+            &options,
+        )?;
         for &a in &spec.arm {
             q[a] = sol.joints[a];
         }

@@ -98,6 +98,26 @@ struct Capsule {
     colour: [f32; 3],
     centre: V3,
     bound: f64,
+    /// Conservative screen rectangle [u0, v0, u1, v1] (inclusive) of the bounding sphere.
+    rect: [i32; 4],
+}
+
+/// A cube of the frame with its screen rectangle.
+#[derive(Debug, Clone, Copy)]
+struct CubePrim {
+    centre: V3,
+    colour: [f32; 3],
+    rect: [i32; 4],
+}
+
+/// Primitives of one frame, with the culling data of each.
+#[derive(Debug)]
+struct Frame {
+    capsules: Vec<Capsule>,
+    cubes: Vec<CubePrim>,
+    plate: Option<[f64; 2]>,
+    /// Shadow discs on the table (x, y, radius) of every occluder: capsules then cubes.
+    shadows: Vec<[f64; 3]>,
 }
 
 #[derive(Debug, Clone, Copy)]
@@ -172,33 +192,101 @@ impl Renderer {
 
     /// Renders the scene with the robot at joint row `joints` (URDF joint order).
     pub fn render_parts(&self, joints: &[f64], scene: &Scene) -> Result<image::RgbImage> {
+        let frame = self.frame(joints, scene)?;
+        let (w, h) = (self.camera.width(), self.camera.height());
+        let mut img = image::RgbImage::new(w, h);
+        for (i, (px, rd)) in img.pixels_mut().zip(&self.rays).enumerate() {
+            let (u, v) = ((i as u32 % w) as i32, (i as u32 / w) as i32);
+            let colour = match trace(&self.origin, rd, &frame, u, v) {
+                None => BACKGROUND,
+                Some(hit) => self.shade(&self.origin, rd, &hit, &frame),
+            };
+            *px = image::Rgb(colour.map(|c| c.round().clamp(0.0, 255.0) as u8));
+        }
+        Ok(img)
+    }
+
+    /// Screen rectangle of a sphere: the projection of its bounding box (the whole image when
+    /// the box reaches behind the camera).
+    fn sphere_rect(&self, c: &V3, r: f64) -> [i32; 4] {
+        let full = [
+            0,
+            0,
+            self.camera.width() as i32,
+            self.camera.height() as i32,
+        ];
+        let mut rect = [i32::MAX, i32::MAX, i32::MIN, i32::MIN];
+        for k in 0..8 {
+            let corner = c + V3::new(
+                if k & 1 == 0 { -r } else { r },
+                if k & 2 == 0 { -r } else { r },
+                if k & 4 == 0 { -r } else { r },
+            );
+            let pc = self.camera.to_camera(&corner.into());
+            if pc.z < 1e-3 {
+                return full;
+            }
+            let Some([u, v]) = self.camera.project_camera_point(&pc) else {
+                return full;
+            };
+            rect = [
+                rect[0].min(u.floor() as i32 - 1),
+                rect[1].min(v.floor() as i32 - 1),
+                rect[2].max(u.ceil() as i32 + 1),
+                rect[3].max(v.ceil() as i32 + 1),
+            ];
+        }
+        rect
+    }
+
+    fn shadow_disc(&self, c: &V3, r: f64) -> [f64; 3] {
+        let s = c - self.light * (c.z / self.light.z);
+        [s.x, s.y, r / self.light.z + 0.02]
+    }
+
+    fn frame(&self, joints: &[f64], scene: &Scene) -> Result<Frame> {
         let poses = self.robot.model().forward(joints)?;
         let mut capsules = Vec::with_capacity(self.edges.len());
+        let mut shadows = Vec::with_capacity(self.edges.len() + scene.cubes.len());
         for e in &self.edges {
             let a = poses[e.parent].translation.vector;
             let b = poses[e.child].translation.vector;
             if (b - a).norm() < 1e-4 {
                 continue;
             }
+            let centre = (a + b) * 0.5;
+            let bound = (b - a).norm() * 0.5 + e.radius;
+            shadows.push(self.shadow_disc(&centre, bound));
             capsules.push(Capsule {
                 a,
                 b,
                 radius: e.radius,
                 colour: e.colour,
-                centre: (a + b) * 0.5,
-                bound: (b - a).norm() * 0.5 + e.radius,
+                centre,
+                bound,
+                rect: self.sphere_rect(&centre, bound),
             });
         }
-        let (w, h) = (self.camera.width(), self.camera.height());
-        let mut img = image::RgbImage::new(w, h);
-        for (px, rd) in img.pixels_mut().zip(&self.rays) {
-            let colour = match self.trace(&self.origin, rd, scene, &capsules) {
-                None => BACKGROUND,
-                Some(hit) => self.shade(&self.origin, rd, &hit, scene, &capsules),
-            };
-            *px = image::Rgb(colour.map(|c| c.round().clamp(0.0, 255.0) as u8));
-        }
-        Ok(img)
+        let cubes = scene
+            .cubes
+            .iter()
+            .map(|c| {
+                let centre = V3::from(c.centre);
+                let bound = CUBE_HALF * 3f64.sqrt();
+                shadows.push(self.shadow_disc(&centre, bound));
+                CubePrim {
+                    centre,
+                    colour: c.colour.rgb(),
+                    rect: self.sphere_rect(&centre, bound),
+                }
+            })
+            .collect();
+        Ok(Frame {
+            capsules,
+            cubes,
+            plate: scene.plate.map(|p| p.centre),
+            shadows,
+        })
     }
 
     /// Renders a state.
@@ -206,7 +294,7 @@ impl Renderer {
         self.render_parts(&state.joints, &state.scene)
     }
 
-    fn shade(&self, ro: &V3, rd: &V3, hit: &Hit, scene: &Scene, capsules: &[Capsule]) -> [f32; 3] {
+    fn shade(&self, ro: &V3, rd: &V3, hit: &Hit, frame: &Frame) -> [f32; 3] {
         let mut n = hit.normal;
         if n.dot(rd) > 0.0 {
             n = -n;
@@ -214,71 +302,81 @@ impl Renderer {
         let mut diffuse = n.dot(&self.light).max(0.0) as f32;
         if hit.receiver && diffuse > 0.0 {
             let p = ro + rd * hit.t + n * 1e-6;
-            if occluded(&p, &self.light, scene, capsules) {
+            if occluded(&p, &self.light, frame) {
                 diffuse *= SHADOW_KEEP;
             }
         }
         let k = AMBIENT + DIFFUSE * diffuse;
         hit.colour.map(|c| c * k)
     }
+}
 
-    fn trace(&self, ro: &V3, rd: &V3, scene: &Scene, capsules: &[Capsule]) -> Option<Hit> {
-        let mut best: Option<Hit> = None;
-        fn consider(best: &mut Option<Hit>, h: Option<Hit>) {
-            if let Some(h) = h
-                && h.t > 1e-9
-                && best.is_none_or(|b| h.t < b.t)
-            {
-                *best = Some(h);
-            }
-        }
-        consider(&mut best, table(ro, rd));
-        if let Some(plate) = &scene.plate {
-            consider(&mut best, plate_hit(ro, rd, plate.centre));
-        }
-        for cube in &scene.cubes {
-            let c = V3::from(cube.centre);
-            let hit = box_hit(ro, rd, &c, CUBE_HALF).map(|(t, normal)| Hit {
-                t,
-                normal,
-                colour: cube.colour.rgb(),
-                receiver: false,
-            });
-            consider(&mut best, hit);
-        }
-        for cap in capsules {
-            let limit = best.map_or(f64::INFINITY, |b| b.t);
-            if !sphere_maybe(ro, rd, &cap.centre, cap.bound, limit) {
-                continue;
-            }
-            if let Some(t) = capsule_t(ro, rd, &cap.a, &cap.b, cap.radius) {
-                let p = ro + rd * t;
-                let ba = cap.b - cap.a;
-                let s = ((p - cap.a).dot(&ba) / ba.dot(&ba)).clamp(0.0, 1.0);
-                let normal = (p - (cap.a + ba * s)) / cap.radius;
-                let hit = Hit {
-                    t,
-                    normal,
-                    colour: cap.colour,
-                    receiver: false,
-                };
-                consider(&mut best, Some(hit));
-            }
-        }
-        best
+fn inside(rect: &[i32; 4], u: i32, v: i32) -> bool {
+    u >= rect[0] && u <= rect[2] && v >= rect[1] && v <= rect[3]
+}
+
+fn consider(best: &mut Option<Hit>, h: Option<Hit>) {
+    if let Some(h) = h
+        && h.t > 1e-9
+        && best.is_none_or(|b| h.t < b.t)
+    {
+        *best = Some(h);
     }
 }
 
-/// Whether the ray from `p` towards the light hits a cube or a robot link.
-fn occluded(p: &V3, l: &V3, scene: &Scene, capsules: &[Capsule]) -> bool {
-    scene
-        .cubes
-        .iter()
-        .any(|c| box_hit(p, l, &V3::from(c.centre), CUBE_HALF).is_some_and(|(t, _)| t > 1e-6))
-        || capsules.iter().any(|cap| {
-            sphere_maybe(p, l, &cap.centre, cap.bound, f64::INFINITY)
-                && capsule_t(p, l, &cap.a, &cap.b, cap.radius).is_some_and(|t| t > 1e-6)
-        })
+/// Nearest hit of the ray through pixel (u, v).
+fn trace(ro: &V3, rd: &V3, frame: &Frame, u: i32, v: i32) -> Option<Hit> {
+    let mut best: Option<Hit> = None;
+    consider(&mut best, table(ro, rd));
+    if let Some(centre) = frame.plate {
+        consider(&mut best, plate_hit(ro, rd, centre));
+    }
+    for cube in frame.cubes.iter().filter(|c| inside(&c.rect, u, v)) {
+        let hit = box_hit(ro, rd, &cube.centre, CUBE_HALF).map(|(t, normal)| Hit {
+            t,
+            normal,
+            colour: cube.colour,
+            receiver: false,
+        });
+        consider(&mut best, hit);
+    }
+    for cap in frame.capsules.iter().filter(|c| inside(&c.rect, u, v)) {
+        let limit = best.map_or(f64::INFINITY, |b| b.t);
+        if !sphere_maybe(ro, rd, &cap.centre, cap.bound, limit) {
+            continue;
+        }
+        if let Some(t) = capsule_t(ro, rd, &cap.a, &cap.b, cap.radius) {
+            let p = ro + rd * t;
+            let ba = cap.b - cap.a;
+            let s = ((p - cap.a).dot(&ba) / ba.dot(&ba)).clamp(0.0, 1.0);
+            let normal = (p - (cap.a + ba * s)) / cap.radius;
+            let hit = Hit {
+                t,
+                normal,
+                colour: cap.colour,
+                receiver: false,
+            };
+            consider(&mut best, Some(hit));
+        }
+    }
+    best
+}
+
+/// Whether the ray from `p` (on the table or the plate) towards the light hits a cube or a
+/// robot link; occluders whose shadow disc does not cover `p` are skipped.
+fn occluded(p: &V3, l: &V3, frame: &Frame) -> bool {
+    let under = |k: usize| {
+        let s = frame.shadows[k];
+        (p.x - s[0]).powi(2) + (p.y - s[1]).powi(2) <= s[2] * s[2]
+    };
+    let n = frame.capsules.len();
+    frame.capsules.iter().enumerate().any(|(k, cap)| {
+        under(k)
+            && sphere_maybe(p, l, &cap.centre, cap.bound, f64::INFINITY)
+            && capsule_t(p, l, &cap.a, &cap.b, cap.radius).is_some_and(|t| t > 1e-6)
+    }) || frame.cubes.iter().enumerate().any(|(k, c)| {
+        under(n + k) && box_hit(p, l, &c.centre, CUBE_HALF).is_some_and(|(t, _)| t > 1e-6)
+    })
 }
 
 fn table(ro: &V3, rd: &V3) -> Option<Hit> {

@@ -128,10 +128,20 @@ fn grasp_attaches_carries_and_releases_onto_the_plate() {
     );
     let exec = execute(t, &s0, &pad(rows)).unwrap();
     assert_eq!(exec.states.len(), FRAMES);
-    assert_eq!(exec.states[2].effectors[0].held, None, "open gripper holds nothing");
-    assert_eq!(exec.states[3].effectors[0].held, Some(0), "closing attaches");
+    assert_eq!(
+        exec.states[2].effectors[0].held, None,
+        "open gripper holds nothing"
+    );
+    assert_eq!(
+        exec.states[3].effectors[0].held,
+        Some(0),
+        "closing attaches"
+    );
     let carried = &exec.states[4].scene.cubes[0];
-    assert!((carried.centre[2] - 0.25).abs() < 2e-3, "carried with the TCP: {carried:?}");
+    assert!(
+        (carried.centre[2] - 0.25).abs() < 2e-3,
+        "carried with the TCP: {carried:?}"
+    );
     assert_eq!(exec.states[7].effectors[0].held, None, "opening releases");
     assert_eq!(exec.states[7].scene.resting_on(0), Some(Support::Plate));
     assert!((exec.states[7].scene.cubes[0].bottom() - PLATE_HEIGHT).abs() < 1e-9);
@@ -155,12 +165,20 @@ fn a_grasp_outside_the_tolerance_misses_and_an_already_closed_gripper_grabs_noth
         let p = [c[0] + dx, c[1], c[2] + dz];
         let rows = rows_through(t, &s0, &[(p, 1.0), (p, 0.0), ([p[0], p[1], 0.2], 0.0)]);
         let exec = execute(t, &s0, &pad(rows)).unwrap();
-        assert_eq!(exec.last().effectors[0].held.is_some(), attaches, "dx {dx} dz {dz}");
+        assert_eq!(
+            exec.last().effectors[0].held.is_some(),
+            attaches,
+            "dx {dx} dz {dz}"
+        );
         let expected_progress = if attaches { 3 } else { 1 };
         assert_eq!(exec.outcome.progress, expected_progress, "dx {dx} dz {dz}");
     }
     // closed above the cube, then lowered onto it: nothing attaches
-    let rows = rows_through(t, &s0, &[([c[0], c[1], 0.2], 0.0), (c, 0.0), ([c[0], c[1], 0.2], 0.0)]);
+    let rows = rows_through(
+        t,
+        &s0,
+        &[([c[0], c[1], 0.2], 0.0), (c, 0.0), ([c[0], c[1], 0.2], 0.0)],
+    );
     let exec = execute(t, &s0, &pad(rows)).unwrap();
     assert_eq!(exec.last().effectors[0].held, None);
     assert_eq!(exec.last().scene.cubes[0].centre, c);
@@ -173,7 +191,7 @@ fn a_released_cube_rests_on_a_cube_top_and_falls_when_its_support_is_taken() {
     let (red, green) = (0, 1);
     let r = s0.scene.cubes[red].centre;
     let g = s0.scene.cubes[green].centre;
-    let top = g[2] + 2.0 * CUBE_HALF;
+    let top = g[2] + CUBE_HALF;
     let rows = rows_through(
         t,
         &s0,
@@ -184,14 +202,17 @@ fn a_released_cube_rests_on_a_cube_top_and_falls_when_its_support_is_taken() {
             ([r[0], r[1], 0.22], 0.0),
             ([g[0], g[1], 0.22], 0.0),
             // lower the TCP below the green top: the red cube stops on it
-            ([g[0], g[1], top], 0.0),
-            ([g[0], g[1], top + 0.01], 1.0),
+            ([g[0], g[1], top + CUBE_HALF - 0.02], 0.0),
+            ([g[0], g[1], top + CUBE_HALF + 0.01], 1.0),
             ([g[0], g[1], 0.2], 1.0),
         ],
     );
     let exec = execute(t, &s0, &pad(rows)).unwrap();
     let held_low = &exec.states[6].scene.cubes[red];
-    assert!(held_low.bottom() >= top - 1e-9, "never sinks into the green cube: {held_low:?}");
+    assert!(
+        held_low.bottom() >= top - 1e-9,
+        "never sinks into the green cube: {held_low:?}"
+    );
     let last = exec.last();
     assert_eq!(last.scene.resting_on(red), Some(Support::Cube(green)));
     assert!((last.scene.cubes[red].bottom() - top).abs() < 1e-9);
@@ -211,7 +232,11 @@ fn objects_never_go_below_the_table() {
     let s0 = t.initial_state(9).unwrap();
     let c = s0.scene.cubes[0].centre;
     // grasp, then push the TCP 5 cm into the table
-    let rows = rows_through(t, &s0, &[(c, 1.0), (c, 0.0), ([c[0], c[1], c[2] - 0.05], 0.0)]);
+    let rows = rows_through(
+        t,
+        &s0,
+        &[(c, 1.0), (c, 0.0), ([c[0], c[1], c[2] - 0.05], 0.0)],
+    );
     let exec = execute(t, &s0, &pad(rows)).unwrap();
     for s in &exec.states {
         for cube in &s.scene.cubes {
@@ -289,8 +314,16 @@ fn seed_splits_are_disjoint() {
     assert_eq!(Split::Test.seed(999_999).unwrap(), 2_999_999);
     assert!(Split::Train.seed(1_000_000).is_err());
     assert_eq!(Split::parse("val").unwrap(), Split::Validation);
-    assert!(Split::parse("dev").unwrap_err().to_string().contains("split"));
-    assert!(matches!(TaskKind::parse("push"), Err(SimError::UnknownTask { .. })));
+    assert!(
+        Split::parse("dev")
+            .unwrap_err()
+            .to_string()
+            .contains("split")
+    );
+    assert!(matches!(
+        TaskKind::parse("push"),
+        Err(SimError::UnknownTask { .. })
+    ));
 }
 
 #[test]
@@ -304,7 +337,10 @@ fn cube_pixels_have_the_cube_colour_and_hidden_objects_are_not_drawn() {
         .project_point(&nalgebra::Point3::new(0.55, 0.05, 2.0 * CUBE_HALF))
         .unwrap();
     let p = img.get_pixel(u.round() as u32, v.round() as u32).0;
-    assert!(p[2] > p[0] + 40 && p[2] > p[1] + 40, "top face is blue: {p:?}");
+    assert!(
+        p[2] > p[0] + 40 && p[2] > p[1] + 40,
+        "top face is blue: {p:?}"
+    );
     // the cube spans at least 5 px at 64x64
     let blue = img
         .pixels()
@@ -325,7 +361,11 @@ fn cube_pixels_have_the_cube_colour_and_hidden_objects_are_not_drawn() {
             cam.spec().t_cam[10],
         ])
         .transpose()
-            * nalgebra::Vector3::new(cam.spec().t_cam[3], cam.spec().t_cam[7], cam.spec().t_cam[11])),
+            * nalgebra::Vector3::new(
+                cam.spec().t_cam[3],
+                cam.spec().t_cam[7],
+                cam.spec().t_cam[11],
+            )),
     );
     let target = nalgebra::Point3::new(0.55, 0.05, CUBE_HALF);
     let between = target + (eye - target) * 0.15;
@@ -341,7 +381,10 @@ fn cube_pixels_have_the_cube_colour_and_hidden_objects_are_not_drawn() {
     // the table is lit, the background is darker
     let corner = img.get_pixel(0, 0).0;
     let table = img.get_pixel(32, 60).0;
-    assert!(u32::from(table[0]) > u32::from(corner[0]) + 50, "{table:?} vs {corner:?}");
+    assert!(
+        u32::from(table[0]) > u32::from(corner[0]) + 50,
+        "{table:?} vs {corner:?}"
+    );
 }
 
 #[test]
@@ -390,14 +433,20 @@ fn success_rate(t: &Task, policy: &pelican_sim::NamedPolicy, n: u64) -> f64 {
 fn checkpoints_are_ordered_on_test_seeds() {
     for kind in [TaskKind::PickPlace, TaskKind::Lift, TaskKind::Stack] {
         let t = task(kind);
-        let rates: Vec<f64> = checkpoints().iter().map(|p| success_rate(t, p, 100)).collect();
+        let rates: Vec<f64> = checkpoints()
+            .iter()
+            .map(|p| success_rate(t, p, 100))
+            .collect();
         println!("{kind}: {rates:?}");
         for w in rates.windows(2) {
             assert!(w[0] < w[1], "{kind}: {rates:?}");
         }
     }
     let t = task(TaskKind::PickPlace);
-    let rates: Vec<f64> = checkpoints().iter().map(|p| success_rate(t, p, 100)).collect();
+    let rates: Vec<f64> = checkpoints()
+        .iter()
+        .map(|p| success_rate(t, p, 100))
+        .collect();
     assert!(rates[0] >= 0.05 && rates[0] <= 0.35, "{rates:?}");
     assert!(rates[4] >= 0.8, "{rates:?}");
 }
@@ -479,7 +528,10 @@ fn dataset_round_trip() {
     assert_eq!(manifest.policies.len(), 7);
     let ds = EpisodeDataset::load(&out).unwrap();
     assert_eq!(ds.manifest, manifest);
-    assert_eq!((ds.episodes, ds.frames, ds.height, ds.width, ds.joints_dim), (9, 17, 64, 64, 8));
+    assert_eq!(
+        (ds.episodes, ds.frames, ds.height, ds.width, ds.joints_dim),
+        (9, 17, 64, 64, 8)
+    );
     assert_eq!(ds.seed, (1_000_005..1_000_014).collect::<Vec<i64>>());
     assert_eq!(ds.policy, vec![0, 1, 2, 3, 4, 5, 6, 0, 1]);
     assert_eq!(ds.valid, vec![1; 9]);
@@ -493,7 +545,10 @@ fn dataset_round_trip() {
     let s = t.initial_state(seed).unwrap();
     let ep = run_episode(t, seed, &policy.act(t, &s, seed).unwrap()).unwrap();
     assert_eq!(ds.rgb_frame(4, 16).unwrap(), ep.rgb[16].as_raw().as_slice());
-    assert_eq!(ds.action_frame(4, 0).unwrap(), ep.action_video[0].as_raw().as_slice());
+    assert_eq!(
+        ds.action_frame(4, 0).unwrap(),
+        ep.action_video[0].as_raw().as_slice()
+    );
     assert_eq!(ds.success[4], u8::from(ep.success));
     assert_eq!(ds.progress[4], ep.progress);
     let u = &ds.unified[4 * 17 * 28..5 * 17 * 28];
