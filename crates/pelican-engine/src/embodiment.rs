@@ -15,6 +15,14 @@ use crate::validation::{FieldPath, ValidationError};
 
 /// Most rows of one action trajectory.
 pub const MAX_ACTION_ROWS: usize = 256;
+/// Largest camera width or height in pixels, as for images: rendered frames have the camera's
+/// size, so an unbounded camera would be an unbounded allocation.
+pub const MAX_CAMERA_SIDE: u32 = 4096;
+/// Longest registry camera name in bytes (names are echoed in errors).
+pub const MAX_CAMERA_NAME_BYTES: usize = 128;
+/// Most bytes of one rendered action video, rows x width x height x 3 (256 MiB: 256 rows of
+/// 480x640 fit), so one RenderActionVideo cannot claim gigabytes.
+pub const MAX_RENDER_BYTES: usize = 256 << 20;
 
 /// Column layout of action rows on the wire.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -104,11 +112,30 @@ impl Embodiments {
         camera: CameraInput,
     ) -> Result<Camera, EngineError> {
         match camera {
-            CameraInput::Registry(name) => robot
-                .camera(&name)
-                .cloned()
-                .map_err(|e| invalid(&field.field("registry_name"), e)),
-            CameraInput::Spec(spec) => Camera::new(spec).map_err(|e| invalid(field, e)),
+            CameraInput::Registry(name) => {
+                let name_field = field.field("registry_name");
+                if name.len() > MAX_CAMERA_NAME_BYTES {
+                    return Err(EngineError::Invalid(name_field.error(format!(
+                        "must be at most {MAX_CAMERA_NAME_BYTES} bytes, got {}",
+                        name.len()
+                    ))));
+                }
+                robot
+                    .camera(&name)
+                    .cloned()
+                    .map_err(|e| invalid(&name_field, e))
+            }
+            CameraInput::Spec(spec) => {
+                let (w, h) = (spec.width, spec.height);
+                if w == 0 || h == 0 || w > MAX_CAMERA_SIDE || h > MAX_CAMERA_SIDE {
+                    return Err(EngineError::Invalid(field.field("intrinsics").error(
+                        format!(
+                            "width and height must each be in [1, {MAX_CAMERA_SIDE}], got {w}x{h}"
+                        ),
+                    )));
+                }
+                Camera::new(spec).map_err(|e| invalid(field, e))
+            }
         }
     }
 
@@ -137,6 +164,12 @@ impl Embodiments {
             Layout::Unified => UNIFIED_DIM,
             Layout::UrdfJointOrder => robot.model().actuated_joints().count(),
         };
+        if expected == 0 {
+            return Err(EngineError::Invalid(field.error(format!(
+                "{} has no actuated joints to give rows for",
+                robot.name()
+            ))));
+        }
         if row_width != expected {
             return Err(EngineError::Invalid(field.field("row_width").error(
                 format!(
@@ -151,13 +184,14 @@ impl Embodiments {
                 values.len()
             ))));
         }
-        let rows: Vec<Vec<f64>> = values.chunks(expected).map(|r| r.to_vec()).collect();
-        if rows.is_empty() || rows.len() > MAX_ACTION_ROWS {
+        // Count before copying: the rows are only built once their number is within the limit.
+        let count = values.len() / expected;
+        if count == 0 || count > MAX_ACTION_ROWS {
             return Err(EngineError::Invalid(field.field("values").error(format!(
-                "must hold 1..={MAX_ACTION_ROWS} rows, got {}",
-                rows.len()
+                "must hold 1..={MAX_ACTION_ROWS} rows, got {count}"
             ))));
         }
+        let rows: Vec<Vec<f64>> = values.chunks(expected).map(|r| r.to_vec()).collect();
         let clamp = if clamp_to_limits {
             Clamp::Clamp
         } else {
@@ -196,6 +230,25 @@ impl Embodiments {
         };
         frames.map_err(|e| EngineError::Internal(format!("rendering validated rows: {e}")))
     }
+}
+
+/// Checks that rendering `rows` frames with `camera` stays within [`MAX_RENDER_BYTES`]; the
+/// error is reported at `field` (the trajectory).
+pub fn check_render_size(
+    field: &FieldPath,
+    camera: &Camera,
+    rows: usize,
+) -> Result<(), ValidationError> {
+    let bytes = rows as u64 * u64::from(camera.width()) * u64::from(camera.height()) * 3;
+    if bytes > MAX_RENDER_BYTES as u64 {
+        return Err(field.error(format!(
+            "rows x width x height x 3 of the rendered video must be at most {MAX_RENDER_BYTES} \
+             bytes, got {rows} x {} x {} x 3 = {bytes}",
+            camera.width(),
+            camera.height()
+        )));
+    }
+    Ok(())
 }
 
 /// Frame-size check of an overlay background against the camera.
@@ -291,5 +344,83 @@ mod tests {
             emb.robot(&root, "nope"),
             Err(EngineError::NotFound { .. })
         ));
+    }
+
+    #[test]
+    fn names_are_registry_keys_never_paths() {
+        let emb = registry();
+        let root = FieldPath::root("robot");
+        for name in [
+            "../../etc",
+            "../franka_panda",
+            "franka_panda/../ur5e",
+            "/etc/passwd",
+        ] {
+            assert!(
+                matches!(emb.robot(&root, name), Err(EngineError::NotFound { .. })),
+                "{name}"
+            );
+        }
+        let robot = emb.robot(&root, "franka_panda").unwrap();
+        let camera = FieldPath::root("camera");
+        let err = emb
+            .camera(
+                &camera,
+                robot,
+                CameraInput::Registry("../../etc/passwd".into()),
+            )
+            .unwrap_err();
+        assert!(
+            err.to_string().starts_with("`camera.registry_name`"),
+            "{err}"
+        );
+        let err = emb
+            .camera(&camera, robot, CameraInput::Registry("x".repeat(129)))
+            .unwrap_err();
+        assert!(err.to_string().contains("at most 128 bytes"), "{err}");
+    }
+
+    #[test]
+    fn camera_size_and_render_size_are_bounded() {
+        let emb = registry();
+        let root = FieldPath::root("camera");
+        let robot = emb.robot(&root, "franka_panda").unwrap();
+        let mut spec = robot.cameras().values().next().unwrap().spec().clone();
+        spec.width = 100_000;
+        let err = emb
+            .camera(&root, robot, CameraInput::Spec(spec.clone()))
+            .unwrap_err();
+        assert!(err.to_string().starts_with("`camera.intrinsics`"), "{err}");
+        assert!(err.to_string().contains("[1, 4096]"), "{err}");
+        spec.width = 4096;
+        spec.height = 4096;
+        spec.cx = 2048.0;
+        spec.cy = 2048.0;
+        let big = emb.camera(&root, robot, CameraInput::Spec(spec)).unwrap();
+        let actions = FieldPath::root("actions");
+        check_render_size(&actions, &big, 5).unwrap();
+        let err = check_render_size(&actions, &big, 6).unwrap_err();
+        assert_eq!(err.field, "actions");
+        assert!(err.reason.contains(&MAX_RENDER_BYTES.to_string()), "{err}");
+    }
+
+    #[test]
+    fn too_many_rows_are_refused_before_copying() {
+        let emb = registry();
+        let root = FieldPath::root("actions");
+        let robot = emb.robot(&root, "franka_panda").unwrap();
+        let err = emb
+            .trajectory(
+                &root,
+                robot,
+                TrajectoryInput {
+                    layout: Some(Layout::Unified),
+                    row_width: 28,
+                    values: vec![0.0; 28 * (MAX_ACTION_ROWS + 1)],
+                    clamp_to_limits: false,
+                },
+            )
+            .unwrap_err();
+        assert!(err.to_string().contains("1..=256 rows, got 257"), "{err}");
     }
 }

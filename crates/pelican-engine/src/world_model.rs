@@ -53,6 +53,11 @@ pub const MAX_CANDIDATES: usize = 32;
 pub const MAX_INSTRUCTION_BYTES: usize = 2048;
 /// Most sampling steps of the bidirectional sampler.
 pub const MAX_SAMPLING_STEPS: u32 = 200;
+/// Most pixels of one request's action videos, candidates x rows x width x height (2^29:
+/// e.g. 32 candidates of 33 rows at 480x640 fit). Every candidate's action video is rendered
+/// at the camera's size before encoding, so this bounds the memory one request can claim on
+/// the model thread.
+pub const MAX_ROLLOUT_PIXELS: u64 = 1 << 29;
 /// File of the task instructions, in task-id order.
 pub const TASKS_FILE: &str = "tasks.json";
 /// Sub-folder of the tokenizer.
@@ -147,7 +152,7 @@ impl ValidGenerateRollouts {
             }
             valid.push(t);
         }
-        Ok(Self {
+        let request = Self {
             initial_frame,
             instruction,
             robot,
@@ -155,7 +160,27 @@ impl ValidGenerateRollouts {
             candidates: valid,
             seed,
             sampling_steps,
-        })
+        };
+        request.check_pixels(&root)?;
+        Ok(request)
+    }
+
+    /// The action videos of all candidates stay within [`MAX_ROLLOUT_PIXELS`].
+    fn check_pixels(&self, field: &FieldPath) -> Result<(), ValidationError> {
+        let (m, rows) = (self.num_candidates() as u64, self.rows() as u64);
+        let (w, h) = (
+            u64::from(self.camera.width()),
+            u64::from(self.camera.height()),
+        );
+        let pixels = m * rows * w * h;
+        if pixels > MAX_ROLLOUT_PIXELS {
+            return Err(field.error(format!(
+                "candidates x rows x width x height must be at most {MAX_ROLLOUT_PIXELS} pixels \
+                 (action videos are rendered at the camera's size), got {m} x {rows} x {w} x {h} \
+                 = {pixels}"
+            )));
+        }
+        Ok(())
     }
 
     pub fn num_candidates(&self) -> usize {
@@ -216,7 +241,9 @@ impl ValidGenerateRollouts {
                     })
             })
             .collect::<Result<Vec<_>, _>>()?;
-        Ok(Self { candidates, ..self })
+        let resampled = Self { candidates, ..self };
+        resampled.check_pixels(&field)?;
+        Ok(resampled)
     }
 
     /// Feeds everything that determines the rollouts into `hasher` (content-addressed caches).
@@ -797,5 +824,43 @@ mod tests {
         }
         let err = limits.check(&request(5, "place")).unwrap_err();
         assert_eq!(err.field, "instruction");
+    }
+
+    #[test]
+    fn action_video_pixels_are_bounded() {
+        let emb = Embodiments::load(&pelican_embodiment::registry::bundled_robots_dir()).unwrap();
+        let request = |size: u32, candidates: usize, rows: usize| {
+            let values: Vec<f64> = (0..rows)
+                .flat_map(|_| [0.0, -0.3, 0.0, -2.0, 0.0, 1.8, 0.8, 0.03])
+                .collect();
+            ValidGenerateRollouts::new(
+                &emb,
+                RolloutsInput {
+                    initial_frame: RgbImage::new(size, size),
+                    instruction: "pick".into(),
+                    robot: "franka_panda".into(),
+                    camera: CameraInput::Spec(scaled_camera(&emb, size)),
+                    candidates: (0..candidates)
+                        .map(|_| TrajectoryInput {
+                            layout: Some(crate::embodiment::Layout::UrdfJointOrder),
+                            row_width: 8,
+                            values: values.clone(),
+                            clamp_to_limits: false,
+                        })
+                        .collect(),
+                    seed: 0,
+                    sampling_steps: 0,
+                },
+            )
+        };
+        // 32 x 64 x 512 x 512 = 2^29 pixels: at the limit.
+        request(512, 32, 64).unwrap();
+        let err = request(512, 32, 65).unwrap_err().to_string();
+        assert!(err.starts_with("`candidates`"), "{err}");
+        assert!(err.contains(&MAX_ROLLOUT_PIXELS.to_string()), "{err}");
+        // Interpolation multiplies the rows: checked again.
+        let small = request(2048, 1, 2).unwrap();
+        let err = small.resample(256).unwrap_err().to_string();
+        assert!(err.starts_with("`interpolate_to`"), "{err}");
     }
 }

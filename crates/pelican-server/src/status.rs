@@ -4,10 +4,30 @@
 use pelican_engine::EngineError;
 use tonic::{Code, Status};
 
+/// Longest status message sent, in bytes. Messages may quote request values (names, ids); the
+/// bound keeps an oversized value from being echoed into the `grpc-message` trailer, where
+/// HTTP/2 header limits would turn a clean INVALID_ARGUMENT into a broken connection.
+pub const MAX_MESSAGE_BYTES: usize = 2048;
+
+const TRUNCATED: &str = " ... (message truncated)";
+
+fn bounded(mut message: String) -> String {
+    if message.len() <= MAX_MESSAGE_BYTES {
+        return message;
+    }
+    let mut cut = MAX_MESSAGE_BYTES - TRUNCATED.len();
+    while !message.is_char_boundary(cut) {
+        cut -= 1;
+    }
+    message.truncate(cut);
+    message.push_str(TRUNCATED);
+    message
+}
+
 /// Converts an engine error to the status a client sees. Internal details go to the log, not
 /// to the client.
 pub fn to_status(error: EngineError) -> Status {
-    let message = error.to_string();
+    let message = bounded(error.to_string());
     match error {
         EngineError::Invalid(_) => Status::invalid_argument(message),
         EngineError::NotImplemented(_) => Status::unimplemented(message),
@@ -122,5 +142,20 @@ mod tests {
         assert_eq!(status.metadata().get("retry-after").unwrap(), "2");
         let status = to_status(EngineError::Internal("secret path /x".into()));
         assert!(!status.message().contains("secret"));
+    }
+
+    #[test]
+    fn long_messages_are_cut_at_a_char_boundary() {
+        let status = to_status(EngineError::NotFound {
+            kind: "run",
+            name: "é".repeat(10_000),
+        });
+        assert!(status.message().len() <= MAX_MESSAGE_BYTES);
+        assert!(status.message().ends_with("(message truncated)"));
+        let short = to_status(EngineError::NotFound {
+            kind: "run",
+            name: "r1".into(),
+        });
+        assert_eq!(short.message(), "run `r1` not found");
     }
 }

@@ -2,10 +2,12 @@
 
 use std::time::Instant;
 
-use pelican_embodiment::Robot;
+use pelican_embodiment::{Camera, Robot};
 use pelican_engine::EngineError;
 use pelican_engine::components::Component;
-use pelican_engine::embodiment::{Embodiments, check_background};
+use pelican_engine::embodiment::{
+    Embodiments, ValidTrajectory, check_background, check_render_size,
+};
 use pelican_engine::validation::FieldPath;
 use pelican_proto::v1;
 use tonic::{Request, Response, Status};
@@ -36,7 +38,9 @@ impl EmbodimentsService {
     }
 }
 
-fn robot<'a>(
+/// The registry robot named at `field` (DescribeRobot's validation): a bounded name looked up
+/// among the loaded robots, never used as a path.
+pub fn robot<'a>(
     emb: &'a Embodiments,
     field: &FieldPath,
     name: &str,
@@ -60,10 +64,22 @@ fn summary(robot: &Robot) -> v1::RobotSummary {
     }
 }
 
-fn render(
+/// A RenderActionVideo request whose every limit holds.
+#[derive(Debug)]
+pub struct ValidRender<'a> {
+    robot: &'a Robot,
+    camera: Camera,
+    trajectory: ValidTrajectory,
+    background: Option<image::RgbImage>,
+    format: v1::ImageFormat,
+}
+
+/// `RenderActionVideoRequest` -> a request that renders within the limits (robot, camera,
+/// trajectory, background and the rendered video's size).
+pub fn render_request(
     emb: &Embodiments,
     request: v1::RenderActionVideoRequest,
-) -> Result<v1::RenderActionVideoResponse, EngineError> {
+) -> Result<ValidRender<'_>, EngineError> {
     let v1::RenderActionVideoRequest {
         robot: robot_name,
         camera,
@@ -83,6 +99,7 @@ fn render(
     let actions =
         actions.ok_or_else(|| EngineError::Invalid(actions_field.error("is required")))?;
     let trajectory = emb.trajectory(&actions_field, robot, convert::trajectory(actions))?;
+    check_render_size(&actions_field, &camera, trajectory.rows().len())?;
     let background = match overlay_background {
         None => None,
         Some(image) => {
@@ -104,6 +121,26 @@ fn render(
             FieldPath::root("format").error(format!("unknown ImageFormat {format}")),
         )
     })?;
+    Ok(ValidRender {
+        robot,
+        camera,
+        trajectory,
+        background,
+        format,
+    })
+}
+
+fn render(
+    emb: &Embodiments,
+    request: v1::RenderActionVideoRequest,
+) -> Result<v1::RenderActionVideoResponse, EngineError> {
+    let ValidRender {
+        robot,
+        camera,
+        trajectory,
+        background,
+        format,
+    } = render_request(emb, request)?;
     let frames = emb.render(robot, &camera, &trajectory, background.as_ref())?;
     let mut behind = Vec::with_capacity(frames.len());
     let mut renderer_points = pelican_embodiment::SkeletonRenderer::new(

@@ -24,7 +24,7 @@ impl EvaluatorService {
 }
 
 /// `ScoreRolloutsRequest` -> the engine's validated request (frames decoded within budget).
-fn score_request(request: v1::ScoreRolloutsRequest) -> Result<ValidScoreRollouts, EngineError> {
+pub fn score_request(request: v1::ScoreRolloutsRequest) -> Result<ValidScoreRollouts, EngineError> {
     let v1::ScoreRolloutsRequest {
         videos,
         instruction,

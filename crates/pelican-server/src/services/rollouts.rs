@@ -55,7 +55,7 @@ impl RolloutsService {
 }
 
 /// `GenerateRolloutsRequest` -> the engine's validated request and the output format.
-fn rollouts_request(
+pub fn rollouts_request(
     embodiments: &Embodiments,
     request: v1::GenerateRolloutsRequest,
 ) -> Result<(ValidGenerateRollouts, v1::ImageFormat), EngineError> {

@@ -63,12 +63,14 @@ fn rule(rule: Option<v1::SelectionRule>) -> SelectionRule {
 }
 
 /// What the response needs besides the engine's answer.
-struct ResponseOptions {
-    return_frames: bool,
-    frame_format: v1::ImageFormat,
+#[derive(Debug, Clone, Copy)]
+pub struct ResponseOptions {
+    pub return_frames: bool,
+    pub frame_format: v1::ImageFormat,
 }
 
-fn select_request(
+/// `SelectActionRequest` -> the engine's validated request and the response options.
+pub fn select_request(
     embodiments: &Embodiments,
     request: v1::SelectActionRequest,
 ) -> Result<(ValidSelectAction, ResponseOptions), EngineError> {
