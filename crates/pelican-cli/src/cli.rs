@@ -48,6 +48,72 @@ pub enum Command {
     /// Run the Qwen3-VL evaluator directly.
     #[command(subcommand)]
     Evaluator(EvaluatorCommand),
+    /// Run an evaluation suite (report Sec. 4.6): imagine every policy's trajectories on the
+    /// suite's initial conditions, judge them, rank the policies, check the gates and write the
+    /// report. Exit 0 when every gate passes, 1 when a gate fails, 2 on error.
+    Eval(EvalArgs),
+    /// Regenerate a stored evaluation run's report from the run store.
+    Report(ReportArgs),
+}
+
+#[derive(Debug, clap::Args)]
+pub struct EvalArgs {
+    /// Suite file (TOML; relative dataset paths resolve against its folder). Optional with
+    /// --resume, which then uses the stored suite.
+    #[arg(long, required_unless_present = "resume")]
+    pub suite: Option<PathBuf>,
+    /// Run on this server (StartEvaluation + WatchEvaluation, e.g. http://127.0.0.1:50051)
+    /// instead of in-process; dataset paths are sent as absolute paths.
+    #[arg(long, value_name = "ADDR")]
+    pub server: Option<String>,
+    /// Folder of the run store (`runs.sqlite`) for in-process runs.
+    #[arg(long, default_value = "data", env = "PELICAN_DATA_DIR")]
+    pub data_dir: PathBuf,
+    /// Report folder (report.json, report.md, report.html, manifest.json).
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Resume this run: its stored results are kept, the rest is done.
+    #[arg(long, value_name = "RUN_ID")]
+    pub resume: Option<String>,
+    /// World-model checkpoint folder (default: the demo models' world_model/).
+    #[arg(long, conflicts_with = "server")]
+    pub world_model: Option<PathBuf>,
+    /// Evaluator checkpoint folder (default: the demo models' evaluator/).
+    #[arg(long, conflicts_with = "server")]
+    pub evaluator: Option<PathBuf>,
+    /// PEFT LoRA adapter folder merged into the evaluator.
+    #[arg(long, requires = "evaluator")]
+    pub evaluator_adapter: Option<PathBuf>,
+    /// Folder with `heads.safetensors` + `heads.json` (default: the adapter, else the model).
+    #[arg(long, requires = "evaluator")]
+    pub evaluator_heads: Option<PathBuf>,
+    /// Demo models folder that fills every model flag not given (default: models/demo).
+    #[arg(long, env = "PELICAN_MODELS", conflicts_with = "server")]
+    pub models: Option<PathBuf>,
+    /// Use only the model flags given.
+    #[arg(long, conflicts_with = "models")]
+    pub no_default_models: bool,
+    /// Robot registry folder (default: ./robots, else this source tree's).
+    #[arg(long, env = "PELICAN_ROBOTS")]
+    pub robots: Option<PathBuf>,
+    /// Items judged at once (in-process).
+    #[arg(long, default_value_t = 2)]
+    pub concurrency: usize,
+    /// Fail the run (keeping its results) when it takes longer than this many seconds.
+    #[arg(long, value_name = "SECONDS")]
+    pub timeout: Option<f64>,
+}
+
+#[derive(Debug, clap::Args)]
+pub struct ReportArgs {
+    /// The run to report.
+    pub run_id: String,
+    /// Folder of the run store (`runs.sqlite`).
+    #[arg(long, default_value = "data", env = "PELICAN_DATA_DIR")]
+    pub data_dir: PathBuf,
+    /// Report folder.
+    #[arg(long)]
+    pub out: PathBuf,
 }
 
 #[derive(Debug, clap::Args)]
@@ -277,6 +343,13 @@ pub struct ServeArgs {
     /// Load no default models: only what --evaluator / --world-model name.
     #[arg(long, conflicts_with = "models")]
     pub no_default_models: bool,
+    /// Folder of the evaluation-run store (`runs.sqlite`, created on the first run).
+    #[arg(long, default_value = "data", env = "PELICAN_DATA_DIR")]
+    pub data_dir: PathBuf,
+    /// Folder of named evaluation suites (`NAME.toml`, StartEvaluation's suite_name); also
+    /// the base of relative dataset paths in inline suites.
+    #[arg(long, default_value = "eval_suites")]
+    pub suites: PathBuf,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]

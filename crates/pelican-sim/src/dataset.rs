@@ -439,23 +439,23 @@ pub struct EpisodeDataset {
     pub width: usize,
     /// Joints J (URDF joint order).
     pub joints_dim: usize,
-    /// u8 [N, F, H, W, 3].
+    /// u8 `[N, F, H, W, 3]`.
     pub rgb: Vec<u8>,
-    /// u8 [N, F, H, W, 3].
+    /// u8 `[N, F, H, W, 3]`.
     pub action_video: Vec<u8>,
-    /// f32 [N, F, 28].
+    /// f32 `[N, F, 28]`.
     pub unified: Vec<f32>,
-    /// f32 [N, F, J].
+    /// f32 `[N, F, J]`.
     pub joints: Vec<f32>,
-    /// u8 [N].
+    /// u8 `[N]`.
     pub success: Vec<u8>,
-    /// u8 [N].
+    /// u8 `[N]`.
     pub progress: Vec<u8>,
-    /// u8 [N].
+    /// u8 `[N]`.
     pub valid: Vec<u8>,
-    /// u32 [N].
+    /// u32 `[N]`.
     pub policy: Vec<u32>,
-    /// i64 [N].
+    /// i64 `[N]`.
     pub seed: Vec<i64>,
 }
 
