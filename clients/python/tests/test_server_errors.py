@@ -1,5 +1,6 @@
-"""Status codes as the client raises them: UNIMPLEMENTED naming the missing component, health,
-deadlines, an unreachable server, and RESOURCE_EXHAUSTED with its retry-after hint."""
+"""Status codes as the client raises them: UNAVAILABLE naming the missing component, NOT_FOUND
+for unknown runs, health, deadlines, an unreachable server, and RESOURCE_EXHAUSTED with its
+retry-after hint."""
 
 from __future__ import annotations
 
@@ -16,11 +17,12 @@ from pelican_client import (
     Camera,
     Checklist,
     DeadlineExceeded,
+    InvalidArgument,
+    NotFound,
     PelicanClient,
     ResourceExhausted,
     ServingStatus,
     Unavailable,
-    Unimplemented,
 )
 from pelican_client.v1 import selection_pb2_grpc
 
@@ -42,28 +44,41 @@ def test_health_reports_loaded_components(client):
     }
 
 
+def test_start_evaluation_without_models_is_unavailable(client):
+    # Runs imagine every policy's trajectories: this server has no world model (nor evaluator).
+    with pytest.raises(Unavailable) as caught:
+        client.start_evaluation(suite_name="demo")
+    assert caught.value.code == grpc.StatusCode.UNAVAILABLE
+    assert caught.value.method == "pelican.v1.Evaluation/StartEvaluation"
+    assert "world model backend is not loaded" in caught.value.message
+    assert "--world-model" in caught.value.message
+    # A malformed run id is refused before anything else, naming the field.
+    with pytest.raises(InvalidArgument) as caught:
+        client.start_evaluation(suite_toml="name = 'x'", resume_run_id="no/such run")
+    assert caught.value.code == grpc.StatusCode.INVALID_ARGUMENT
+    assert "`resume_run_id`" in caught.value.message
+
+
 @pytest.mark.parametrize(
-    "call, method, component",
+    "call, method",
     [
-        (
-            lambda c: c.start_evaluation(suite_name="demo"),
-            "pelican.v1.Evaluation/StartEvaluation",
-            "evaluation-run engine",
-        ),
-        (
-            lambda c: list(c.watch_evaluation("run-1")),
-            "pelican.v1.Evaluation/WatchEvaluation",
-            "evaluation-run engine",
-        ),
+        (lambda c: list(c.watch_evaluation("run-1")), "pelican.v1.Evaluation/WatchEvaluation"),
+        (lambda c: c.get_evaluation("run-1"), "pelican.v1.Evaluation/GetEvaluation"),
+        (lambda c: c.cancel_evaluation("run-1"), "pelican.v1.Evaluation/CancelEvaluation"),
     ],
 )
-def test_unimplemented_names_the_component(client, call, method, component):
-    with pytest.raises(Unimplemented) as caught:
+def test_unknown_runs_are_not_found(client, call, method):
+    with pytest.raises(NotFound) as caught:
         call(client)
-    assert caught.value.code == grpc.StatusCode.UNIMPLEMENTED
+    assert caught.value.code == grpc.StatusCode.NOT_FOUND
     assert caught.value.method == method
-    assert component in caught.value.message, caught.value.message
-    assert component in str(caught.value)
+    assert "run `run-1` not found" in caught.value.message
+
+
+def test_run_ids_are_checked(client):
+    with pytest.raises(InvalidArgument) as caught:
+        client.get_evaluation("")
+    assert "`run_id`: is required" in caught.value.message
 
 
 def test_robot_registry_is_served(client):

@@ -30,10 +30,36 @@ pub enum CliError {
     Auth(String),
     #[error("cannot start the async runtime: {0}")]
     Runtime(std::io::Error),
+    #[error(transparent)]
+    Report(#[from] pelican_report::ReportError),
+    #[error("server: {0}")]
+    Rpc(String),
+    /// An evaluation run ended without finishing (failed, cancelled, interrupted).
+    #[error(
+        "run {run_id} ended {state}: {error}; its finished results are stored, resume it with \
+         `pelican eval --resume {run_id}`"
+    )]
+    RunEnded {
+        run_id: String,
+        state: String,
+        error: String,
+    },
+    /// An evaluation run finished and some of its gates failed: exit code 1.
+    #[error("{failed} of {total} gates failed: {names} (see {report})")]
+    GatesFailed {
+        failed: usize,
+        total: usize,
+        names: String,
+        report: PathBuf,
+    },
 }
 
 impl CliError {
     pub fn exit_code(&self) -> u8 {
-        2
+        if matches!(self, CliError::GatesFailed { .. }) {
+            1
+        } else {
+            2
+        }
     }
 }

@@ -18,6 +18,9 @@ pub struct ServerConfig {
     /// TLS on the gRPC port (and mutual TLS when it names a client CA); None = plain text,
     /// for loopback use or behind a TLS-terminating proxy.
     pub tls: Option<crate::tls::TlsConfig>,
+    /// Evaluation runs: the data folder of `runs.sqlite`, the folder of named suites, and how
+    /// runs execute.
+    pub runs: pelican_engine::runs::RunManagerConfig,
 }
 
 impl Default for ServerConfig {
@@ -27,6 +30,7 @@ impl Default for ServerConfig {
             metrics_addr: None,
             auth_tokens: crate::auth::Tokens::default(),
             tls: None,
+            runs: pelican_engine::runs::RunManagerConfig::default(),
         }
     }
 }

@@ -135,6 +135,17 @@ pub async fn serve(
         None => set_not_serving::<SelectionServer>(&health_reporter).await,
     }
 
+    // Evaluation runs execute in this process on the same backends (the store opens on the
+    // first run, so a server that never runs one creates no files).
+    let runs = pelican_engine::runs::RunManager::new(
+        config.runs.clone(),
+        pelican_engine::runs::RunBackends {
+            world_model: backends.world_model.clone(),
+            evaluator: backends.evaluator.clone(),
+            embodiments: backends.embodiments.clone(),
+        },
+    );
+
     let reflection = tonic_reflection::server::Builder::configure()
         .register_encoded_file_descriptor_set(pelican_proto::FILE_DESCRIPTOR_SET)
         .register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET)
@@ -161,7 +172,7 @@ pub async fn serve(
         .add_service(health_service)
         .add_service(reflection)
         .add_service(
-            v1::evaluation_server::EvaluationServer::new(EvaluationService)
+            v1::evaluation_server::EvaluationServer::new(EvaluationService::new(runs))
                 .max_decoding_message_size(limit)
                 .max_encoding_message_size(limit),
         )

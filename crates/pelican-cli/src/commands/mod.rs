@@ -4,9 +4,11 @@ mod calibrate;
 mod demo;
 mod demo_models;
 mod embodiment;
+mod eval;
 mod evaluator;
 mod imagine;
 mod rank;
+mod report;
 mod rollout;
 mod serve;
 mod sim;
@@ -30,5 +32,7 @@ pub fn run(cli: Cli) -> Result<(), CliError> {
         Command::Project(args) => embodiment::project(args),
         Command::Render(args) => embodiment::render(args),
         Command::Rollout(args) => rollout::run(args),
+        Command::Eval(args) => eval::run(args),
+        Command::Report(args) => report::run(args),
     }
 }

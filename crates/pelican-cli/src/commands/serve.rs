@@ -28,6 +28,11 @@ pub fn run(args: ServeArgs) -> Result<(), CliError> {
             metrics_addr: args.metrics_addr,
             auth_tokens: auth_tokens(&args)?,
             tls,
+            runs: pelican_engine::runs::RunManagerConfig {
+                data_dir: args.data_dir.clone(),
+                suites_dir: args.suites.clone(),
+                ..pelican_engine::runs::RunManagerConfig::default()
+            },
         };
         pelican_server::serve(
             config,

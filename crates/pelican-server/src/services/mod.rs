@@ -1,7 +1,7 @@
 //! One module per proto service of `pelican.v1`.
 //!
 //! - [`embodiments`]: `Embodiments` over the robot registry (UNAVAILABLE without one).
-//! - [`evaluation`]: `Evaluation` (RankPolicies works; suite runs arrive with the engine).
+//! - [`evaluation`]: `Evaluation`: RankPolicies, and evaluation runs on the server's backends.
 //! - [`evaluator`]: `Evaluator.ScoreRollouts` on the evaluator backend (UNAVAILABLE when the
 //!   server was started without one).
 //! - [`rollouts`]: `Rollouts.GenerateRollouts` on the world-model backend, streaming each
