@@ -11,7 +11,8 @@
 //!   a new field fails to compile until it is handled.
 //! - [`status`]: the one exhaustive mapping from engine errors to `tonic::Status`.
 //! - [`images`]: wire images <-> RGB8 frames, with size limits and a decoded-byte budget.
-//! - [`deadline`]: the client's `grpc-timeout` as an engine deadline.
+//! - [`deadline`]: the client's `grpc-timeout` as an engine deadline, and a layer that answers
+//!   expired calls DEADLINE_EXCEEDED (tonic alone would say CANCELLED).
 //! - [`observe`]: request metrics and logs shared by every handler.
 //! - [`shutdown`]: SIGINT / SIGTERM as a future.
 //! - [`tls`]: TLS and mutual TLS settings, checked from their PEM files at start-up.

@@ -169,6 +169,7 @@ pub async fn serve(
     }
     builder
         .layer(crate::auth::AuthLayer::new(config.auth_tokens.clone()))
+        .layer(crate::deadline::DeadlineLayer)
         .add_service(health_service)
         .add_service(reflection)
         .add_service(
