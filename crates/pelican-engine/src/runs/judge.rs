@@ -10,10 +10,11 @@ use tokio::sync::Mutex;
 
 use crate::embodiment::Embodiments;
 use crate::error::EngineError;
-use crate::evaluator::{EvaluatorHandle, ValidScoreRollouts};
+use crate::evaluator::ValidScoreRollouts;
+use crate::imagination::Imagination;
 use crate::model_version::ModelVersion;
 use crate::runs::plan::ValidCondition;
-use crate::world_model::{ValidGenerateRollouts, WorldModelHandle};
+use crate::world_model::ValidGenerateRollouts;
 
 /// The evaluator's verdict on one imagined rollout (report Sec. 4.1).
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -44,31 +45,27 @@ pub trait ConditionJudge: Send + Sync {
     fn models(&self) -> Vec<ModelVersion>;
 }
 
-/// The real judge: the world model rolls the trajectory out, the evaluator scores the video.
+/// The real judge, on the service's [`Imagination`] (world model + evaluator): the world model
+/// rolls the trajectory out, the evaluator scores the video.
 ///
-/// Determinism: each item is one rollout request (one candidate) with its own seed, and at
-/// most one rollout and one scoring request of this judge are in flight at a time (the two
-/// stage locks), so an item's numbers never depend on which other items happened to share a
-/// batch; a resumed run reproduces an uninterrupted one exactly. The locks still let the
-/// evaluator score item i while the world model rolls out item i + 1.
+/// It drives the two stages itself rather than through `Imagination::judge`, for determinism
+/// with overlap: each item is one rollout request (one candidate) with its own seed, and at most
+/// one rollout and one scoring request of this judge are in flight at a time (the two stage
+/// locks), so an item's numbers never depend on which other items happened to share a batch
+/// and a resumed run reproduces an uninterrupted one exactly; the locks still let the evaluator
+/// score item i while the world model rolls out item i + 1.
 #[derive(Debug)]
 pub struct ModelJudge {
-    world_model: WorldModelHandle,
-    evaluator: EvaluatorHandle,
+    imagination: Imagination,
     embodiments: Embodiments,
     rollout_turn: Mutex<()>,
     score_turn: Mutex<()>,
 }
 
 impl ModelJudge {
-    pub fn new(
-        world_model: WorldModelHandle,
-        evaluator: EvaluatorHandle,
-        embodiments: Embodiments,
-    ) -> Self {
+    pub fn new(imagination: Imagination, embodiments: Embodiments) -> Self {
         Self {
-            world_model,
-            evaluator,
+            imagination,
             embodiments,
             rollout_turn: Mutex::new(()),
             score_turn: Mutex::new(()),
@@ -85,7 +82,7 @@ impl ConditionJudge for ModelJudge {
         let request = ValidGenerateRollouts::new(&self.embodiments, condition.rollout_input())?;
         let frames = {
             let _turn = self.rollout_turn.lock().await;
-            let mut stream = self.world_model.generate(request, deadline)?;
+            let mut stream = self.imagination.world_model().generate(request, deadline)?;
             let mut frames = None;
             while let Some(candidate) = stream.next().await {
                 frames = Some(candidate?.frames);
@@ -105,7 +102,10 @@ impl ConditionJudge for ModelJudge {
         let request = ValidScoreRollouts::new(condition.score_input(video))?;
         let report = {
             let _turn = self.score_turn.lock().await;
-            self.evaluator.score(request, deadline).await?
+            self.imagination
+                .evaluator()
+                .score(request, deadline)
+                .await?
         };
         let score = report
             .scores
@@ -123,8 +123,6 @@ impl ConditionJudge for ModelJudge {
     }
 
     fn models(&self) -> Vec<ModelVersion> {
-        let mut models = self.world_model.versions().to_vec();
-        models.push(self.evaluator.version().clone());
-        models
+        self.imagination.models()
     }
 }

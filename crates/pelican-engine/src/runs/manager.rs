@@ -20,6 +20,7 @@ use crate::components::Component;
 use crate::embodiment::Embodiments;
 use crate::error::EngineError;
 use crate::evaluator::EvaluatorHandle;
+use crate::imagination::Imagination;
 use crate::model_version::ModelVersion;
 use crate::run_store::{self, NewRun, RunRecord, RunState, RunStore};
 use crate::runs::judge::{ConditionJudge, ModelJudge};
@@ -271,7 +272,10 @@ impl RunManager {
                 component: Component::Embodiment,
                 reason: "start the server with `--robots DIR` (a robot registry folder)".into(),
             })?;
-        Ok(ModelJudge::new(world_model, evaluator, embodiments))
+        Ok(ModelJudge::new(
+            Imagination::new(world_model, evaluator),
+            embodiments,
+        ))
     }
 
     fn active(&self) -> std::sync::MutexGuard<'_, HashMap<String, Active>> {

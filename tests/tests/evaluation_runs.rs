@@ -1,0 +1,441 @@
+//! End-to-end: evaluation runs through `Evaluation.{StartEvaluation, GetEvaluation,
+//! WatchEvaluation, CancelEvaluation}` on a server with the tiny world-model checkpoint and the
+//! tiny evaluator fixture, over episode datasets written here in the `pelican-sim/episodes-v1`
+//! format. Checks the stream of progress, the final numbers against a recomputation from the
+//! per-condition store, cancel and resume (same numbers as an uninterrupted run), suites by name,
+//! and every refusal by status code and field.
+
+use std::collections::HashMap;
+use std::path::Path;
+
+use candle_core::{Device, Tensor};
+use futures::StreamExt;
+use pelican_embodiment::registry::bundled_robots_dir;
+use pelican_engine::embodiment::Embodiments;
+use pelican_engine::evaluator::{EvaluatorHandle, EvaluatorQueueConfig};
+use pelican_engine::run_store::RunStore;
+use pelican_engine::runs::RunManagerConfig;
+use pelican_engine::world_model::{WorldModelHandle, WorldModelQueueConfig};
+use pelican_proto::v1;
+use pelican_proto::v1::evaluation_client::EvaluationClient;
+use pelican_server::{Backends, ServerConfig};
+use pelican_tests::TestServer;
+use pelican_tests::fixtures::{
+    ROWS, SIZE, TASKS, tiny_evaluator_paths, write_tiny_heads, write_tiny_world_model,
+};
+use tonic::Code;
+use tonic::transport::Channel;
+
+const POLICIES: [&str; 2] = ["slow", "fast"];
+const CONDITIONS: usize = 3;
+
+/// Writes one policy's episodes: `CONDITIONS + 1` episodes on seeds 2_000_000.., ROWS frames of
+/// SIZE x SIZE, Panda rows sweeping joints 1 and 4 at the policy's speed, ground truth
+/// `success[c] = (c + policy) is even`.
+fn write_dataset(dir: &Path, policy: usize) {
+    std::fs::create_dir_all(dir).unwrap();
+    let n = CONDITIONS + 1;
+    let s = SIZE as usize;
+    let rgb: Vec<u8> = (0..n * ROWS * s * s * 3)
+        .map(|i| ((i / 3 + 40 * (i % 3)) % 251) as u8)
+        .collect();
+    let joints: Vec<f32> = (0..n)
+        .flat_map(|e| {
+            (0..ROWS).flat_map(move |t| {
+                let v = t as f32 * 0.04 * (1 + policy + e) as f32;
+                [v, -0.3, 0.0, -2.0 + v, 0.0, 1.8, 0.8, 0.03]
+            })
+        })
+        .collect();
+    let success: Vec<u8> = (0..n)
+        .map(|c| u8::from((c + policy).is_multiple_of(2)))
+        .collect();
+    let dev = Device::Cpu;
+    let tensors: HashMap<String, Tensor> = [
+        (
+            "rgb",
+            Tensor::from_vec(rgb, (n, ROWS, s, s, 3), &dev).unwrap(),
+        ),
+        (
+            "joints",
+            Tensor::from_vec(joints, (n, ROWS, 8), &dev).unwrap(),
+        ),
+        ("success", Tensor::from_vec(success, n, &dev).unwrap()),
+        ("policy", Tensor::from_vec(vec![0u32; n], n, &dev).unwrap()),
+        (
+            "seed",
+            Tensor::from_vec((0..n as i64).map(|c| 2_000_000 + c).collect(), n, &dev).unwrap(),
+        ),
+    ]
+    .into_iter()
+    .map(|(k, v)| (k.to_string(), v))
+    .collect();
+    candle_core::safetensors::save(&tensors, dir.join("episodes.safetensors")).unwrap();
+    let manifest = format!(
+        r#"{{"format": "pelican-sim/episodes-v1",
+            "task": {{"name": "pick", "instruction": "{instruction}",
+                      "checklist": {{"success": ["the cube is lifted"], "failure": ["the cube falls"]}}}},
+            "robot": "franka_panda", "camera": "tabletop",
+            "camera_spec": {{"fx": 60.0, "fy": 60.0, "cx": 32.0, "cy": 32.0, "width": {SIZE}, "height": {SIZE},
+                             "T_cam": [0,-1,0,0, 0,0,-1,0.5, 1,0,0,1.8, 0,0,0,1]}},
+            "width": {SIZE}, "height": {SIZE}, "frames": {ROWS}, "fps": 4.0, "split": "test",
+            "policies": ["{name}"], "episodes": {n}}}"#,
+        instruction = TASKS[0],
+        name = POLICIES[policy],
+    );
+    std::fs::write(dir.join("manifest.json"), manifest).unwrap();
+}
+
+fn suite_text(data: &Path, gates: &str) -> String {
+    let policies: String = POLICIES
+        .iter()
+        .map(|p| {
+            format!(
+                "[[policies]]\nname = \"{p}\"\nepisodes = \"{}\"\n",
+                data.join(p).display()
+            )
+        })
+        .collect();
+    format!(
+        "name = \"rpc\"\nrobot = \"franka_panda\"\nconditions = {CONDITIONS}\nseed = 3\n\
+         [bootstrap]\nresamples = 100\n{policies}{gates}"
+    )
+}
+
+struct Fixture {
+    server: TestServer,
+    dir: tempfile::TempDir,
+}
+
+async fn start() -> Fixture {
+    let dir = tempfile::tempdir().unwrap();
+    let checkpoint = dir.path().join("world_model");
+    std::fs::create_dir_all(&checkpoint).unwrap();
+    write_tiny_world_model(&checkpoint);
+    let heads = dir.path().join("heads");
+    std::fs::create_dir_all(&heads).unwrap();
+    write_tiny_heads(&heads);
+    for (i, p) in POLICIES.iter().enumerate() {
+        write_dataset(&dir.path().join("data").join(p), i);
+    }
+    let suites = dir.path().join("suites");
+    std::fs::create_dir_all(&suites).unwrap();
+    std::fs::write(
+        suites.join("named.toml"),
+        suite_text(&dir.path().join("data"), ""),
+    )
+    .unwrap();
+    let world_model =
+        WorldModelHandle::load(&checkpoint, &WorldModelQueueConfig::default()).unwrap();
+    let evaluator = EvaluatorHandle::load(
+        &tiny_evaluator_paths(&heads),
+        &EvaluatorQueueConfig::default(),
+    )
+    .unwrap();
+    let server = TestServer::start_with(
+        ServerConfig {
+            runs: RunManagerConfig {
+                data_dir: dir.path().join("store"),
+                suites_dir: suites,
+                ..RunManagerConfig::default()
+            },
+            ..ServerConfig::default()
+        },
+        Backends {
+            world_model: Some(world_model),
+            evaluator: Some(evaluator),
+            embodiments: Some(Embodiments::load(&bundled_robots_dir()).unwrap()),
+        },
+    )
+    .await;
+    Fixture { server, dir }
+}
+
+async fn start_run(
+    client: &mut EvaluationClient<Channel>,
+    suite: Option<v1::start_evaluation_request::Suite>,
+    resume: &str,
+) -> Result<String, tonic::Status> {
+    Ok(client
+        .start_evaluation(v1::StartEvaluationRequest {
+            suite,
+            resume_run_id: resume.into(),
+        })
+        .await?
+        .into_inner()
+        .run_id)
+}
+
+/// Every message of WatchEvaluation until the stream ends.
+async fn watch(client: &mut EvaluationClient<Channel>, run_id: &str) -> Vec<v1::EvaluationRun> {
+    let mut stream = client
+        .watch_evaluation(v1::WatchEvaluationRequest {
+            run_id: run_id.into(),
+        })
+        .await
+        .unwrap()
+        .into_inner();
+    let mut out = Vec::new();
+    while let Some(run) = stream.next().await {
+        out.push(run.unwrap());
+    }
+    out
+}
+
+fn state(run: &v1::EvaluationRun) -> v1::RunState {
+    v1::RunState::try_from(run.state).unwrap()
+}
+
+#[tokio::test]
+async fn runs_stream_progress_finish_with_statistics_and_resume_after_cancel() {
+    let f = start().await;
+    let mut client = EvaluationClient::new(f.server.channel().await);
+    let inline = v1::start_evaluation_request::Suite::SuiteToml(suite_text(
+        &f.dir.path().join("data"),
+        "[[gates]]\nkind = \"min_success\"\npolicy = \"fast\"\nmin = 0.0\n\
+         [[gates]]\nkind = \"no_regression\"\ncandidate = \"fast\"\nbaseline = \"slow\"\n",
+    ));
+
+    let run_id = start_run(&mut client, Some(inline.clone()), "")
+        .await
+        .unwrap();
+    let updates = watch(&mut client, &run_id).await;
+    let last = updates.last().unwrap().clone();
+    assert_eq!(state(&last), v1::RunState::Succeeded, "{last:?}");
+    let total = (POLICIES.len() * CONDITIONS) as u64;
+    assert_eq!((last.completed, last.total), (total, total));
+    // Progress is monotone and every intermediate message is RUNNING.
+    assert!(updates.windows(2).all(|w| w[0].completed <= w[1].completed));
+    for run in &updates[..updates.len() - 1] {
+        assert_eq!(state(run), v1::RunState::Running);
+    }
+    assert_eq!(last.suite_name, "rpc");
+    assert_eq!(last.suite_sha256.len(), 64);
+    assert_eq!(last.models.len(), 3, "world model, tokenizer, evaluator");
+    assert_eq!(last.gates.len(), 2);
+    assert!(last.gates[0].passed, "{:?}", last.gates[0]);
+    assert!(
+        last.gates[1].detail.contains("McNemar"),
+        "{:?}",
+        last.gates[1]
+    );
+    assert!(last.error.is_empty());
+
+    // The numbers are those of the stored per-condition results.
+    let store = RunStore::open(&f.dir.path().join("store")).unwrap();
+    let results = store.results(&run_id).unwrap();
+    assert_eq!(results.len() as u64, total);
+    for (i, name) in POLICIES.iter().enumerate() {
+        let mine: Vec<_> = results.iter().filter(|r| r.policy == *name).collect();
+        let z = mine.iter().filter(|r| r.success).count() as f64 / CONDITIONS as f64;
+        let truth = mine.iter().filter(|r| r.reference_success).count() as f64 / CONDITIONS as f64;
+        let p = &last.policies[i];
+        assert_eq!(p.name, *name);
+        assert_eq!(p.estimated_success_rate, z);
+        assert_eq!(p.reference_success_rate, truth);
+        let expected_truth = (0..CONDITIONS)
+            .filter(|c| (c + i).is_multiple_of(2))
+            .count() as f64;
+        assert_eq!(truth, expected_truth / CONDITIONS as f64);
+        let wilson = p.estimated_wilson.unwrap();
+        assert!(wilson.lower <= z && z <= wilson.upper);
+        for r in &mine {
+            assert!((0.0..=1.0).contains(&r.q) && (0.0..=1.0).contains(&r.u));
+            assert_eq!(r.success, r.q >= r.tau_succ);
+        }
+    }
+    let metrics = last.metrics.unwrap();
+    assert!(metrics.mmrv >= 0.0 && metrics.mae_pp >= 0.0);
+    assert!(
+        metrics.intervals.is_some(),
+        "paired bootstrap over conditions"
+    );
+
+    // GetEvaluation answers the same as the last watched state; watching a finished run
+    // yields it once.
+    let got = client
+        .get_evaluation(v1::GetEvaluationRequest {
+            run_id: run_id.clone(),
+        })
+        .await
+        .unwrap()
+        .into_inner();
+    assert_eq!(got, last);
+    assert_eq!(watch(&mut client, &run_id).await, vec![last.clone()]);
+    // Cancelling a finished run changes nothing.
+    let cancelled = client
+        .cancel_evaluation(v1::CancelEvaluationRequest {
+            run_id: run_id.clone(),
+        })
+        .await
+        .unwrap()
+        .into_inner();
+    assert_eq!(cancelled, last);
+
+    // Cancel a second run of the same suite right away, then resume it: it ends with exactly
+    // the numbers of the uninterrupted run (same seeds, one item per request).
+    let second = start_run(&mut client, Some(inline.clone()), "")
+        .await
+        .unwrap();
+    assert_ne!(second, run_id);
+    let stopped = client
+        .cancel_evaluation(v1::CancelEvaluationRequest {
+            run_id: second.clone(),
+        })
+        .await
+        .unwrap()
+        .into_inner();
+    assert_eq!(state(&stopped), v1::RunState::Cancelled, "{stopped:?}");
+    assert!(stopped.completed < total, "cancelled before the end");
+    let resumed = start_run(&mut client, None, &second).await.unwrap();
+    assert_eq!(resumed, second);
+    let after = watch(&mut client, &second).await.pop().unwrap();
+    assert_eq!(state(&after), v1::RunState::Succeeded);
+    assert_eq!(after.completed, total);
+    assert_eq!(after.policies, last.policies);
+    assert_eq!(after.metrics, last.metrics);
+    assert_eq!(after.gates, last.gates);
+    let a = store.results(&run_id).unwrap();
+    let b = store.results(&second).unwrap();
+    let key = |r: &pelican_engine::run_store::StoredResult| {
+        (
+            r.policy.clone(),
+            r.condition,
+            r.q.to_bits(),
+            r.p.to_bits(),
+            r.u.to_bits(),
+        )
+    };
+    assert_eq!(
+        a.iter().map(key).collect::<Vec<_>>(),
+        b.iter().map(key).collect::<Vec<_>>()
+    );
+
+    // A suite by name from the server's suite folder.
+    let named = start_run(
+        &mut client,
+        Some(v1::start_evaluation_request::Suite::SuiteName(
+            "named".into(),
+        )),
+        "",
+    )
+    .await
+    .unwrap();
+    let done = watch(&mut client, &named).await.pop().unwrap();
+    assert_eq!(state(&done), v1::RunState::Succeeded);
+    assert_eq!(
+        done.policies, last.policies,
+        "same suite values, same numbers"
+    );
+    assert!(done.gates.is_empty());
+
+    // Resuming with another suite is refused.
+    let other = v1::start_evaluation_request::Suite::SuiteToml(suite_text(
+        &f.dir.path().join("data"),
+        "[[gates]]\nkind = \"max_mmrv\"\nmax = 0.5\n",
+    ));
+    let status = start_run(&mut client, Some(other), &named)
+        .await
+        .unwrap_err();
+    assert_eq!(status.code(), Code::FailedPrecondition, "{status:?}");
+    assert!(status.message().contains("suite changed"), "{status:?}");
+}
+
+#[tokio::test]
+async fn bad_requests_are_refused_by_name() {
+    let f = start().await;
+    let mut client = EvaluationClient::new(f.server.channel().await);
+    let data = f.dir.path().join("data");
+    let cases = [
+        (
+            suite_text(&data, "").replace("conditions = 3", "conditions = 0"),
+            "`conditions`: must be within [1, 10000], got 0",
+        ),
+        (
+            suite_text(
+                &data,
+                "[[gates]]\nkind = \"min_success\"\npolicy = \"nope\"\nmin = 0.5\n",
+            ),
+            "`gates[0].policy`: must name a policy of the suite",
+        ),
+        (
+            suite_text(&data, "").replace("conditions = 3", "conditions = 9"),
+            "`policies[0].episodes[0]`: `conditions` is 9 but",
+        ),
+        ("name = [".to_string(), "`suite`: invalid TOML"),
+    ];
+    for (text, expected) in cases {
+        let status = start_run(
+            &mut client,
+            Some(v1::start_evaluation_request::Suite::SuiteToml(text)),
+            "",
+        )
+        .await
+        .unwrap_err();
+        assert_eq!(status.code(), Code::InvalidArgument, "{status:?}");
+        assert!(
+            status.message().contains(expected),
+            "expected {expected:?} in {:?}",
+            status.message()
+        );
+    }
+    let status = start_run(
+        &mut client,
+        Some(v1::start_evaluation_request::Suite::SuiteName(
+            "absent".into(),
+        )),
+        "",
+    )
+    .await
+    .unwrap_err();
+    assert_eq!(status.code(), Code::NotFound, "{status:?}");
+    let status = start_run(
+        &mut client,
+        Some(v1::start_evaluation_request::Suite::SuiteName(
+            "../escape".into(),
+        )),
+        "",
+    )
+    .await
+    .unwrap_err();
+    assert_eq!(status.code(), Code::InvalidArgument, "{status:?}");
+    assert!(status.message().contains("`suite_name`"), "{status:?}");
+    let status = start_run(&mut client, None, "").await.unwrap_err();
+    assert_eq!(status.code(), Code::InvalidArgument);
+    assert!(status.message().contains("`suite`"), "{status:?}");
+    let status = start_run(&mut client, None, "r-unknown").await.unwrap_err();
+    assert_eq!(status.code(), Code::NotFound, "{status:?}");
+    let status = client
+        .get_evaluation(v1::GetEvaluationRequest {
+            run_id: "x y".into(),
+        })
+        .await
+        .unwrap_err();
+    assert_eq!(status.code(), Code::InvalidArgument);
+    assert!(status.message().contains("`run_id`"), "{status:?}");
+}
+
+#[tokio::test]
+async fn without_models_runs_are_unavailable_naming_the_flag() {
+    let server = TestServer::start(ServerConfig::default()).await;
+    let mut client = EvaluationClient::new(server.channel().await);
+    let status = start_run(
+        &mut client,
+        Some(v1::start_evaluation_request::Suite::SuiteName(
+            "demo".into(),
+        )),
+        "",
+    )
+    .await
+    .unwrap_err();
+    assert_eq!(status.code(), Code::Unavailable);
+    assert!(status.message().contains("--world-model"), "{status:?}");
+    // Reading runs never creates a store: an unknown run is NOT_FOUND.
+    let status = client
+        .get_evaluation(v1::GetEvaluationRequest {
+            run_id: "r1".into(),
+        })
+        .await
+        .unwrap_err();
+    assert_eq!(status.code(), Code::NotFound);
+}
