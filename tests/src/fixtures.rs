@@ -57,9 +57,18 @@ pub fn write_tiny_heads(dir: &Path) {
     .expect("save heads");
 }
 
-/// Writes a random tiny checkpoint with the layout `WorldModelHandle::load` reads.
+/// Writes a random tiny checkpoint with the layout `WorldModelHandle::load` reads, trained (so
+/// to speak) on [`TASKS`].
 pub fn write_tiny_world_model(dir: &Path) {
+    write_tiny_world_model_for(dir, &TASKS);
+}
+
+/// [`write_tiny_world_model`] with its own task table.
+pub fn write_tiny_world_model_for(dir: &Path, tasks: &[&str]) {
     let mut cfg = DitConfig::tiny();
+    if let pelican_models::world_model::TextSource::TaskTable { num_tasks, .. } = &mut cfg.text {
+        *num_tasks = tasks.len();
+    }
     let action = cfg.action.as_mut().expect("tiny has action values");
     action.action_dim = 28;
     action.delta_scale = vec![1.0; 28];
@@ -75,7 +84,8 @@ pub fn write_tiny_world_model(dir: &Path) {
         }
     }
     pelican_models::train::save_model(dir, &model).expect("save the model");
-    std::fs::write(dir.join(TASKS_FILE), serde_json_tasks()).expect("tasks.json");
+    let table = serde_json::to_string(tasks).expect("task table");
+    std::fs::write(dir.join(TASKS_FILE), table).expect("tasks.json");
     let videos: Vec<Tensor> = (0..3)
         .map(|_| {
             Tensor::rand(
@@ -98,11 +108,6 @@ pub fn write_tiny_world_model(dir: &Path) {
     tokenizer
         .save(&dir.join(TOKENIZER_DIR))
         .expect("save the tokenizer");
-}
-
-fn serde_json_tasks() -> String {
-    let quoted: Vec<String> = TASKS.iter().map(|t| format!("\"{t}\"")).collect();
-    format!("[{}]", quoted.join(", "))
 }
 
 /// The Panda's first registry camera scaled to SIZE x SIZE pixels.

@@ -1,0 +1,118 @@
+//! `pelican demo` end to end at a tiny size: the in-process server on a models folder made of
+//! the tiny random world model and the tiny evaluator fixture, the reference world's pick-and-
+//! place task, every table written. The numbers of random models mean nothing; the test checks
+//! that the demo measures what it says (counts, ranges, consistency between tables).
+
+use std::path::Path;
+use std::process::Command;
+
+use pelican_tests::fixtures::{tiny_evaluator_dir, write_tiny_heads, write_tiny_world_model_for};
+
+const INSTRUCTION: &str = "put the red cube on the plate";
+
+fn copy_dir(from: &Path, to: &Path) {
+    std::fs::create_dir_all(to).unwrap();
+    for entry in std::fs::read_dir(from).unwrap() {
+        let entry = entry.unwrap();
+        std::fs::copy(entry.path(), to.join(entry.file_name())).unwrap();
+    }
+}
+
+#[test]
+fn demo_writes_the_three_tables_from_measurements() {
+    let models = tempfile::tempdir().unwrap();
+    write_tiny_world_model_for(&models.path().join("world_model"), &[INSTRUCTION]);
+    let evaluator = models.path().join("evaluator");
+    copy_dir(&tiny_evaluator_dir().join("model"), &evaluator);
+    write_tiny_heads(&evaluator);
+    let out = tempfile::tempdir().unwrap();
+    let run = Command::new(env!("CARGO_BIN_EXE_pelican"))
+        .args([
+            "demo",
+            "--conditions",
+            "2",
+            "--states",
+            "2",
+            "--pool",
+            "3",
+            "--models",
+        ])
+        .arg(models.path())
+        .arg("--out")
+        .arg(out.path())
+        .output()
+        .unwrap();
+    assert!(
+        run.status.success(),
+        "{}",
+        String::from_utf8_lossy(&run.stderr)
+    );
+
+    let report: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(out.path().join("report.json")).unwrap()).unwrap();
+    let rows = report["policy_evaluation"]["rows"].as_array().unwrap();
+    assert_eq!(rows.len(), 5, "five demo checkpoints");
+    for row in rows {
+        for key in ["simulator", "estimated", "evaluator_on_simulator_video"] {
+            assert_eq!(row[key]["trials"], 2);
+            let v = row[key]["value"].as_f64().unwrap();
+            assert!((0.0..=1.0).contains(&v));
+        }
+    }
+    assert_eq!(report["policy_records"].as_array().unwrap().len(), 10);
+    let methods: Vec<&str> = report["action_selection"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|r| r["method"].as_str().unwrap())
+        .collect();
+    assert_eq!(methods.len(), 5);
+    assert!(methods[0].starts_with("single") && methods[4].starts_with("oracle"));
+    // The oracle is never below any other method on the same pools.
+    let success = |i: usize| {
+        report["action_selection"][i]["success"]["value"]
+            .as_f64()
+            .unwrap()
+    };
+    assert!((0..4).all(|i| success(i) <= success(4)));
+    let scaling: Vec<u64> = report["test_time_scaling"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|r| r["m"].as_u64().unwrap())
+        .collect();
+    assert_eq!(scaling, vec![1, 2, 3]);
+    let states = report["selection_records"].as_array().unwrap();
+    assert_eq!(states.len(), 2);
+    for s in states {
+        assert_eq!(s["candidate_success"].as_array().unwrap().len(), 3);
+        assert_eq!(s["pelican_scores"].as_array().unwrap().len(), 3);
+        // pelican's choice is the argmax of the utilities it reported.
+        let u: Vec<f64> = s["pelican_scores"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|x| x["u"].as_f64().unwrap())
+            .collect();
+        let chosen = s["pelican_choice"].as_u64().unwrap() as usize;
+        assert!(u.iter().all(|&x| x <= u[chosen]));
+    }
+    let fidelity = &report["world_model_fidelity"];
+    assert_eq!(fidelity["clips"], 10);
+    assert!(fidelity["psnr_db"].as_f64().unwrap() > 0.0);
+
+    let md = std::fs::read_to_string(out.path().join("report.md")).unwrap();
+    for heading in [
+        "## Policy evaluation",
+        "## Evaluator validation",
+        "## World-model fidelity",
+        "## Action selection",
+        "## Test-time scaling",
+    ] {
+        assert!(md.contains(heading), "missing {heading}");
+    }
+    assert!(
+        out.path().join("rollouts").read_dir().unwrap().count() >= 2,
+        "GIF strips"
+    );
+}
