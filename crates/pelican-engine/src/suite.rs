@@ -1011,6 +1011,17 @@ min = 0.5
     }
 
     #[test]
+    fn the_example_suites_parse() {
+        let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../eval_suites");
+        let demo = ValidSuite::from_file(&dir.join("demo_pick_place.toml")).unwrap();
+        assert_eq!(demo.name(), "demo_pick_place");
+        assert_eq!(demo.policies().len(), 5);
+        assert_eq!(demo.total_items(), 150);
+        assert_eq!(demo.gates().len(), 4);
+        assert!(demo.policies()[0].episodes[0].ends_with("target/demo-data/eval/ckpt_1"));
+    }
+
+    #[test]
     fn ranking_gates_need_two_policies() {
         let text = r#"
 name = "one"

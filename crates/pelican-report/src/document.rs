@@ -142,6 +142,16 @@ impl Table {
         }
     }
 
+    /// Left-aligns the given columns (text rather than numbers).
+    pub fn left(mut self, columns: &[usize]) -> Self {
+        for &c in columns {
+            if let Some(a) = self.align.get_mut(c) {
+                *a = Align::Left;
+            }
+        }
+        self
+    }
+
     pub fn with_caption(mut self, caption: impl Into<String>) -> Self {
         self.caption = Some(caption.into());
         self

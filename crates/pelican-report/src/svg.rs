@@ -176,9 +176,22 @@ fn scatter(plot: &ScatterPlot) -> String {
             );
         }
     }
+    let mut labelled: Vec<(f64, f64)> = Vec::new();
     for (i, point) in plot.points.iter().enumerate() {
         let colour = PALETTE[i % PALETTE.len()];
         let (px, py) = (x.map(point.x), y.map(point.y));
+        // Labels sit above the point, below it near the top edge, and stack when points
+        // coincide (equal rates are common with few conditions).
+        let stacked = labelled
+            .iter()
+            .filter(|&&(lx, ly)| (lx - px).abs() < 1.0 && (ly - py).abs() < 1.0)
+            .count() as f64;
+        labelled.push((px, py));
+        let label_y = if py - 6.0 - 12.0 * stacked < TOP + 10.0 {
+            py + 16.0 + 12.0 * stacked
+        } else {
+            py - 6.0 - 12.0 * stacked
+        };
         if let Some(Interval { lower, upper }) = point.y_interval {
             let _ = write!(
                 out,
@@ -212,12 +225,11 @@ fn scatter(plot: &ScatterPlot) -> String {
             out,
             "<circle class=\"point\" cx=\"{px:.1}\" cy=\"{py:.1}\" r=\"4\" fill=\"{colour}\">\
              <title>{}: ({:.3}, {:.3})</title></circle>\
-             <text x=\"{:.1}\" y=\"{:.1}\" fill=\"{colour}\">{}</text>",
+             <text x=\"{:.1}\" y=\"{label_y:.1}\" fill=\"{colour}\">{}</text>",
             escape(&point.label),
             point.x,
             point.y,
             px + 6.0,
-            py - 6.0,
             escape(&point.label)
         );
     }

@@ -146,10 +146,13 @@ async fn local(args: &EvalArgs, backends: RunBackends) -> Result<(), CliError> {
 }
 
 fn announce(id: &str, args: &EvalArgs) {
+    let place = match &args.server {
+        Some(addr) => format!("--server {addr}"),
+        None => format!("--data-dir {}", args.data_dir.display()),
+    };
     eprintln!(
-        "pelican eval: run {id}; if it stops, resume it with `pelican eval --resume {id} \
-         --data-dir {} --out {}`",
-        args.data_dir.display(),
+        "pelican eval: run {id}; if it stops, resume it with `pelican eval --resume {id} {place} \
+         --out {}`",
         args.out.display()
     );
 }

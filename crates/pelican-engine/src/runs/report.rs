@@ -87,6 +87,7 @@ pub fn run_report(summary: &RunSummary, suite: Option<&ValidSuite>) -> (Report, 
         "mean p",
         "mean u",
     ])
+    .left(&[5])
     .with_caption("Estimated vs reference success per policy");
     let mut points = Vec::new();
     for p in &stats.policies {
@@ -229,7 +230,8 @@ pub fn run_report(summary: &RunSummary, suite: Option<&ValidSuite>) -> (Report, 
             "estimated",
             "Wilson",
             "ground truth",
-        ]);
+        ])
+        .left(&[1]);
         for p in &stats.policies {
             for task in &p.tasks {
                 t.push_row([
@@ -284,7 +286,7 @@ pub fn run_report(summary: &RunSummary, suite: Option<&ValidSuite>) -> (Report, 
             "Gates are evaluated when every item has finished."
         });
     } else {
-        let mut t = Table::new(["gate", "kind", "result", "detail"]);
+        let mut t = Table::new(["gate", "kind", "result", "detail"]).left(&[1, 2, 3]);
         for g in &stats.gates {
             t.push_row([
                 g.name.clone(),
@@ -306,6 +308,7 @@ pub fn run_report(summary: &RunSummary, suite: Option<&ValidSuite>) -> (Report, 
         let b = suite.bootstrap();
         setup = setup.table(
             Table::new(["setting", "value"])
+                .left(&[1])
                 .row(["suite", suite.name()])
                 .row(["sha256", suite.sha256()])
                 .row(["robot", suite.robot()])
@@ -321,14 +324,14 @@ pub fn run_report(summary: &RunSummary, suite: Option<&ValidSuite>) -> (Report, 
                     &format!("{} resamples, seed {}", b.resamples, b.seed),
                 ]),
         );
-        let mut datasets = Table::new(["policy", "episodes"]);
+        let mut datasets = Table::new(["policy", "episodes"]).left(&[1]);
         for p in suite.policies() {
             let dirs: Vec<String> = p.episodes.iter().map(|d| d.display().to_string()).collect();
             datasets.push_row([p.name.clone(), dirs.join(", ")]);
         }
         setup = setup.table(datasets);
     }
-    let mut models = Table::new(["component", "name", "sha256"]);
+    let mut models = Table::new(["component", "name", "sha256"]).left(&[1, 2]);
     for m in &summary.models {
         models.push_row([m.component.clone(), m.name.clone(), m.sha256.clone()]);
     }
