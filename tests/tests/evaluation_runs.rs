@@ -339,6 +339,13 @@ async fn runs_stream_progress_finish_with_statistics_and_resume_after_cancel() {
         .unwrap_err();
     assert_eq!(status.code(), Code::FailedPrecondition, "{status:?}");
     assert!(status.message().contains("suite changed"), "{status:?}");
+
+    // Resuming after the episodes changed is refused too: the suite text is the same, but the
+    // run would mix results of old and new episodes.
+    write_dataset(&f.dir.path().join("data").join(POLICIES[0]), 1);
+    let status = start_run(&mut client, None, &named).await.unwrap_err();
+    assert_eq!(status.code(), Code::FailedPrecondition, "{status:?}");
+    assert!(status.message().contains("datasets changed"), "{status:?}");
 }
 
 #[tokio::test]

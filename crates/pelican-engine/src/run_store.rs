@@ -2,8 +2,8 @@
 //! rusqlite, so no system library is needed).
 //!
 //! ```text
-//! runs     (id PK, suite_name, suite_text, suite_sha256, suite_dir, state, error, total,
-//!           models JSON, owner, created, updated, finished)
+//! runs     (id PK, suite_name, suite_text, suite_sha256, suite_dir, inputs_sha256, state,
+//!           error, total, models JSON, owner, created, updated, finished)
 //! results  (run_id, policy, condition, task, seed, q, p, a, u, success, reference_success,
 //!           lambda, tau_succ, elapsed_ms, created, PRIMARY KEY (run_id, policy, condition))
 //! ```
@@ -43,6 +43,7 @@ CREATE TABLE IF NOT EXISTS runs (
     suite_text    TEXT NOT NULL,
     suite_sha256  TEXT NOT NULL,
     suite_dir     TEXT NOT NULL,
+    inputs_sha256 TEXT NOT NULL,
     state         TEXT NOT NULL
                   CHECK (state IN ('pending', 'running', 'succeeded', 'failed', 'cancelled')),
     error         TEXT,
@@ -158,6 +159,8 @@ pub struct NewRun<'a> {
     pub suite_text: &'a str,
     pub suite_sha256: &'a str,
     pub suite_dir: &'a Path,
+    /// Hash of the episodes' contents the run evaluates (`RunPlan::inputs_sha256`).
+    pub inputs_sha256: &'a str,
     pub total: u64,
     pub models: &'a [ModelVersion],
 }
@@ -171,6 +174,8 @@ pub struct RunRecord {
     pub suite_sha256: String,
     /// Folder relative dataset paths of the suite resolve against.
     pub suite_dir: PathBuf,
+    /// Hash of the episodes' contents the run evaluates.
+    pub inputs_sha256: String,
     pub state: RunState,
     pub error: Option<String>,
     pub total: u64,
@@ -293,14 +298,15 @@ impl RunStore {
         let now = unix_now();
         let inserted = self.connection().execute(
             "INSERT OR IGNORE INTO runs (id, suite_name, suite_text, suite_sha256, suite_dir,
-                 state, error, total, models, owner, created, updated, finished)
-             VALUES (?1, ?2, ?3, ?4, ?5, 'pending', NULL, ?6, ?7, NULL, ?8, ?8, NULL)",
+                 inputs_sha256, state, error, total, models, owner, created, updated, finished)
+             VALUES (?1, ?2, ?3, ?4, ?5, ?6, 'pending', NULL, ?7, ?8, NULL, ?9, ?9, NULL)",
             params![
                 run.id,
                 run.suite_name,
                 run.suite_text,
                 run.suite_sha256,
                 run.suite_dir.to_string_lossy(),
+                run.inputs_sha256,
                 run.total as i64,
                 models,
                 now
@@ -318,7 +324,7 @@ impl RunStore {
             .connection()
             .query_row(
                 "SELECT id, suite_name, suite_text, suite_sha256, suite_dir, state, error, total,
-                        models, owner, created, updated, finished
+                        models, owner, created, updated, finished, inputs_sha256
                  FROM runs WHERE id = ?1",
                 params![id],
                 |row| {
@@ -336,6 +342,7 @@ impl RunStore {
                         row.get::<_, i64>(10)?,
                         row.get::<_, i64>(11)?,
                         row.get::<_, Option<i64>>(12)?,
+                        row.get::<_, String>(13)?,
                     ))
                 },
             )
@@ -354,6 +361,7 @@ impl RunStore {
             created,
             updated,
             finished,
+            inputs_sha256,
         )) = row
         else {
             return Ok(None);
@@ -370,6 +378,7 @@ impl RunStore {
             suite_text,
             suite_sha256,
             suite_dir: PathBuf::from(suite_dir),
+            inputs_sha256,
             state,
             error,
             total: total.max(0) as u64,
@@ -580,6 +589,7 @@ mod tests {
             suite_text: "name = \"demo\"",
             suite_sha256: "ab",
             suite_dir: Path::new("/suites"),
+            inputs_sha256: "ef",
             total: 4,
             models,
         }
@@ -674,6 +684,7 @@ mod tests {
             suite_text: String::new(),
             suite_sha256: String::new(),
             suite_dir: PathBuf::new(),
+            inputs_sha256: String::new(),
             state: RunState::Running,
             error: None,
             total: 1,

@@ -463,6 +463,7 @@ fn summary_of_run(run: &v1::EvaluationRun, suite: Option<&ValidSuite>) -> RunSum
         run_id: run.run_id.clone(),
         suite_name: run.suite_name.clone(),
         suite_sha256: run.suite_sha256.clone(),
+        inputs_sha256: String::new(),
         state,
         error: (!run.error.is_empty()).then(|| run.error.clone()),
         interrupted: false,

@@ -186,6 +186,7 @@ fn summary_of(
         run_id: record.id.clone(),
         suite_name: record.suite_name.clone(),
         suite_sha256: record.suite_sha256.clone(),
+        inputs_sha256: record.inputs_sha256.clone(),
         state: record.state,
         error,
         interrupted,
@@ -347,7 +348,7 @@ impl RunManager {
     ) -> Result<Prepared, EngineError> {
         let suite = source.map(|s| self.load_suite(s)).transpose()?;
         let store = self.store()?;
-        let (id, suite) = match resume {
+        let (id, suite, stored_inputs) = match resume {
             Some(id) => {
                 let record = store.get_run(&id)?;
                 if self.active().contains_key(&id) {
@@ -391,7 +392,7 @@ impl RunManager {
                         ),
                     });
                 }
-                (id, stored)
+                (id, stored, Some(record.inputs_sha256))
             }
             None => {
                 let suite = suite.ok_or_else(|| {
@@ -400,10 +401,21 @@ impl RunManager {
                             .error("is required: give suite_name or suite_toml, or resume_run_id"),
                     )
                 })?;
-                (new_run_id(), suite)
+                (new_run_id(), suite, None)
             }
         };
         let plan = RunPlan::load(suite, embodiments)?;
+        if let Some(stored) = stored_inputs
+            && stored != plan.inputs_sha256()
+        {
+            return Err(EngineError::FailedPrecondition {
+                reason: format!(
+                    "run `{id}` evaluated other episodes (inputs sha256 {stored}, now {}): the \
+                     datasets changed since the run started, start a new run instead",
+                    plan.inputs_sha256()
+                ),
+            });
+        }
         let suite = plan.suite();
         if store.run(&id)?.is_none() {
             store.create_run(&NewRun {
@@ -412,6 +424,7 @@ impl RunManager {
                 suite_text: suite.text(),
                 suite_sha256: suite.sha256(),
                 suite_dir: suite.base_dir(),
+                inputs_sha256: plan.inputs_sha256(),
                 total: suite.total_items() as u64,
                 models,
             })?;

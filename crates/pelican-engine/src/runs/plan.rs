@@ -129,6 +129,7 @@ pub struct RunPlan {
     tasks: Vec<Arc<TaskSettings>>,
     /// Policy-major: item `policy * conditions_per_policy + condition`.
     items: Vec<ValidCondition>,
+    inputs_sha256: String,
 }
 
 impl RunPlan {
@@ -204,10 +205,12 @@ impl RunPlan {
                 }
             }
         }
+        let inputs_sha256 = inputs_fingerprint(&tasks, &items);
         Ok(Self {
             suite,
             tasks,
             items,
+            inputs_sha256,
         })
     }
 
@@ -224,6 +227,42 @@ impl RunPlan {
     pub fn items(&self) -> &[ValidCondition] {
         &self.items
     }
+
+    /// Lowercase hex SHA-256 of everything the items feed the models (frames, rows, seeds,
+    /// ground truth, instructions, checklists, cameras): a resumed run must see the same
+    /// inputs, and the suite's hash alone does not cover the episode files it points at.
+    pub fn inputs_sha256(&self) -> &str {
+        &self.inputs_sha256
+    }
+}
+
+fn inputs_fingerprint(tasks: &[Arc<TaskSettings>], items: &[ValidCondition]) -> String {
+    use sha2::{Digest, Sha256};
+    let mut hasher = Sha256::new();
+    let text = |hasher: &mut Sha256, t: &str| {
+        hasher.update((t.len() as u64).to_le_bytes());
+        hasher.update(t.as_bytes());
+    };
+    for task in tasks {
+        // Debug formatting of f64 round-trips exactly, so equal settings hash equally.
+        text(&mut hasher, &format!("{task:?}"));
+    }
+    for item in items {
+        text(&mut hasher, &item.policy_name);
+        hasher.update((item.condition as u64).to_le_bytes());
+        hasher.update(item.seed.to_le_bytes());
+        hasher.update(item.rollout_seed.to_le_bytes());
+        hasher.update([u8::from(item.reference_success)]);
+        let (w, h) = item.initial_frame.dimensions();
+        hasher.update(w.to_le_bytes());
+        hasher.update(h.to_le_bytes());
+        hasher.update(item.initial_frame.as_raw());
+        hasher.update((item.rows.len() as u64).to_le_bytes());
+        for v in item.rows.iter().flatten() {
+            hasher.update(v.to_bits().to_le_bytes());
+        }
+    }
+    hex::encode(hasher.finalize())
 }
 
 struct LoadedDataset {

@@ -355,6 +355,9 @@ pub fn run_report(summary: &RunSummary, suite: Option<&ValidSuite>) -> (Report, 
         .collect();
     let settings = &mut manifest.settings;
     settings.insert("state".into(), summary.state.as_str().into());
+    if !summary.inputs_sha256.is_empty() {
+        settings.insert("inputs_sha256".into(), summary.inputs_sha256.clone().into());
+    }
     settings.insert("completed".into(), stats.completed.into());
     settings.insert("total".into(), stats.total.into());
     settings.insert("confidence".into(), stats.confidence.into());

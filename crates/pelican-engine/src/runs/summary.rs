@@ -119,6 +119,9 @@ pub struct RunSummary {
     pub run_id: String,
     pub suite_name: String,
     pub suite_sha256: String,
+    /// Hash of the episodes' contents the run evaluates (empty when unknown, e.g. a summary
+    /// built from a server's answer).
+    pub inputs_sha256: String,
     pub state: RunState,
     /// Why the run failed, or that its process stopped (interrupted).
     pub error: Option<String>,

@@ -178,6 +178,7 @@ fn create(fixture: &Fixture, id: &str) {
             suite_text: suite.text(),
             suite_sha256: suite.sha256(),
             suite_dir: suite.base_dir(),
+            inputs_sha256: fixture.plan.inputs_sha256(),
             total: suite.total_items() as u64,
             models: &[],
         })
@@ -238,6 +239,41 @@ fn plan_pairs_conditions_and_derives_shared_seeds() {
         ground_truth(1, 4)
     );
     assert_eq!(items[0].rows().len(), FRAMES);
+}
+
+#[test]
+fn the_inputs_fingerprint_follows_the_episodes() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = write_suite(dir.path(), "", "");
+    let load = || {
+        RunPlan::load(ValidSuite::from_file(&path).unwrap(), &embodiments())
+            .unwrap()
+            .inputs_sha256()
+            .to_string()
+    };
+    let before = load();
+    assert_eq!(before.len(), 64);
+    assert_eq!(load(), before, "stable");
+    // Another ground truth for one episode of p1: other inputs.
+    let episodes: Vec<TestEpisode> = (0..CONDITIONS + 2)
+        .map(|c| TestEpisode {
+            seed: 2_000_000 + c as i64,
+            policy: 0,
+            success: c != 0 && ground_truth(1, c),
+            joints: panda_rows(2.0, FRAMES),
+            shade: c as u8,
+        })
+        .collect();
+    std::fs::remove_dir_all(dir.path().join("data/p1")).unwrap();
+    write_dataset(
+        &dir.path().join("data/p1"),
+        ("pick", "pick up the cube"),
+        &["p1"],
+        SIZE,
+        FRAMES,
+        &episodes,
+    );
+    assert_ne!(load(), before);
 }
 
 #[test]

@@ -53,6 +53,8 @@ pub fn run_message(summary: RunSummary) -> v1::EvaluationRun {
         run_id,
         suite_name,
         suite_sha256,
+        // Not on the wire (EvaluationRun has no field for it); reports and manifests carry it.
+        inputs_sha256: _,
         state: _,
         error,
         interrupted: _,
