@@ -310,8 +310,8 @@ fn pose(robot: &Robot, p: [f64; 3]) -> Isometry3<f64> {
 /// Start TCP positions of the tasks' robots (above the workspace, in view of the camera).
 fn home_tcp(kind: TaskKind, side: usize) -> [f64; 3] {
     match (kind, side) {
-        (TaskKind::BimanualLift, 0) => [0.30, 0.30, 0.25],
-        (TaskKind::BimanualLift, _) => [0.30, -0.30, 0.25],
+        (TaskKind::BimanualLift, 0) => [0.30, 0.16, 0.24],
+        (TaskKind::BimanualLift, _) => [0.30, -0.16, 0.24],
         (TaskKind::PickPlace | TaskKind::Lift | TaskKind::Stack, _) => [0.42, 0.0, 0.32],
     }
 }

@@ -347,6 +347,20 @@ fn cube_pixels_have_the_cube_colour_and_hidden_objects_are_not_drawn() {
         .filter(|p| p.0[2] > 100 && p.0[2] > p.0[0] + 40 && p.0[2] > p.0[1] + 40)
         .count();
     assert!(blue >= 25, "{blue} blue pixels");
+    // at 64x64 a cube spans at least 5 px on both robots' cameras
+    for kind in [TaskKind::Lift, TaskKind::BimanualLift] {
+        let t = task(kind);
+        let mut s = t.initial_state(2).unwrap();
+        s.scene.cubes = vec![Cube::on_table(CubeColour::Blue, 0.32, 0.2)];
+        let img = t.renderer().render(&s).unwrap();
+        let xs: Vec<u32> = img
+            .enumerate_pixels()
+            .filter(|(_, _, p)| p.0[2] > 100 && p.0[2] > p.0[0] + 40 && p.0[2] > p.0[1] + 40)
+            .map(|(x, _, _)| x)
+            .collect();
+        let span = xs.iter().max().unwrap() - xs.iter().min().unwrap() + 1;
+        assert!(span >= 5, "{kind}: cube spans {span} px");
+    }
     // a red cube between the camera and the blue one hides it (the camera sits at +x, +y)
     let eye = nalgebra::Point3::from(
         -(nalgebra::Matrix3::from_row_slice(&[

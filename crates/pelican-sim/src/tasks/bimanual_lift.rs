@@ -1,5 +1,6 @@
-//! `bimanual_lift` (Piper bimanual): the red cube lies in front of the left arm (x 0.22..0.40
-//! m, y 0.16..0.36 m), the blue cube in front of the right arm (mirrored). Success: at the
+//! `bimanual_lift` (Piper bimanual): the red cube lies in front of and inside the left arm
+//! (x 0.24..0.40 m, y 0.08..0.24 m; the arm's base is at y 0.30 m), the blue cube likewise
+//! for the right arm (mirrored). Success: at the
 //! last frame the left gripper holds the red cube and the right gripper the blue cube, both
 //! with their bottoms at least 10 cm above the table. Progress is the floor of the mean of the
 //! two arms' `lift` levels (4 only when both succeed).
@@ -12,7 +13,7 @@ use crate::scene::{Cube, CubeColour, Scene};
 use crate::state::SimState;
 
 /// Cube box of the left arm (x range, y range); the right arm's is mirrored in y.
-pub const LEFT_AREA: ([f64; 2], [f64; 2]) = ([0.22, 0.40], [0.16, 0.36]);
+pub const LEFT_AREA: ([f64; 2], [f64; 2]) = ([0.24, 0.40], [0.08, 0.24]);
 
 pub(super) fn scene(rng: &mut ChaCha8Rng) -> Scene {
     let right = (LEFT_AREA.0, [-LEFT_AREA.1[1], -LEFT_AREA.1[0]]);
