@@ -33,7 +33,7 @@ done
 
 # 3. Evaluator: a Qwen3-VL-architecture model trained from scratch on simulator videos.
 $BIN train evaluator --stage full --data "$DATA/train" --val-data "$DATA/validation" \
-  --out $OUT/evaluator --seed 0 2>&1 | tee "$LOGS/evaluator_full.log"
+  --out $OUT/evaluator --steps 300 --seed 0 2>&1 | tee "$LOGS/evaluator_full.log"
 
 # 4. World-model videos of the episodes' own actions, labelled by the simulator, and the LoRA
 #    adapter fine-tuned on them (report Sec. 4.1).

@@ -48,8 +48,9 @@ fn demo_writes_the_three_tables_from_measurements() {
         String::from_utf8_lossy(&run.stderr)
     );
 
-    let report: serde_json::Value =
+    let document: serde_json::Value =
         serde_json::from_slice(&std::fs::read(out.path().join("report.json")).unwrap()).unwrap();
+    let report = &document["data"];
     let rows = report["policy_evaluation"]["rows"].as_array().unwrap();
     assert_eq!(rows.len(), 5, "five demo checkpoints");
     for row in rows {
@@ -102,15 +103,21 @@ fn demo_writes_the_three_tables_from_measurements() {
     assert!(fidelity["psnr_db"].as_f64().unwrap() > 0.0);
 
     let md = std::fs::read_to_string(out.path().join("report.md")).unwrap();
+    let html = std::fs::read_to_string(out.path().join("report.html")).unwrap();
     for heading in [
-        "## Policy evaluation",
-        "## Evaluator validation",
-        "## World-model fidelity",
-        "## Action selection",
-        "## Test-time scaling",
+        "Policy evaluation",
+        "Evaluator validation",
+        "World-model fidelity",
+        "Action selection",
+        "Test-time scaling",
     ] {
-        assert!(md.contains(heading), "missing {heading}");
+        assert!(md.contains(&format!("## {heading}")), "missing {heading}");
+        assert!(html.contains(heading), "missing {heading} in the HTML page");
     }
+    assert!(html.contains("<svg"), "inline SVG plots");
+    let manifest: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(out.path().join("manifest.json")).unwrap()).unwrap();
+    assert_eq!(manifest["models"].as_array().unwrap().len(), 3);
     assert!(
         out.path().join("rollouts").read_dir().unwrap().count() >= 2,
         "GIF strips"

@@ -159,6 +159,7 @@ async fn run_async(args: DemoArgs) -> Result<(), CliError> {
     let evaluation =
         policy_eval::run(&mut clients, &world, sizes.conditions, sizes.seed, &bar).await?;
     bar.set_message("action selection");
+    let selection_started = std::time::Instant::now();
     let (states, models) = selection::run(
         &mut clients,
         &world,
@@ -169,17 +170,18 @@ async fn run_async(args: DemoArgs) -> Result<(), CliError> {
         &bar,
     )
     .await?;
+    let selection_seconds = selection_started.elapsed().as_secs_f64();
     bar.finish_and_clear();
 
     let policy_table = tables::policy_table(&policies, &evaluation, sizes.conditions)?;
     let validation = tables::validation_table(&evaluation)?;
     let (selection_rows, scaling_rows) = tables::selection_tables(&states, sizes.pool, sizes.seed)?;
-    let header = format!(
-        "# pelican demo report\n\nWritten by `pelican demo` ({} {}) on the embedded default \
-         models against the built-in reference world, task `{}` (\"{}\"), robot `{}`, camera \
-         `{}`. Every number below was measured in this run; `report.json` holds them and the \
-         per-condition records. Sizes: {} conditions per checkpoint, {} selection states, pools \
-         of {}, seed {}.\n\nModels: {}\n",
+    let intro = format!(
+        "Written by `pelican demo` ({} {}) on the embedded default models against the built-in \
+         reference world, task `{}` (\"{}\"), robot `{}`, camera `{}`. Every number below was \
+         measured in this run; report.json holds them with the per-condition records (under \
+         `data`). Sizes: {} conditions per checkpoint, {} selection states, pools of {}, seed \
+         {}. Policy evaluation took {:.0} s, action selection {:.0} s. Models: {}.",
         env!("CARGO_PKG_NAME"),
         env!("CARGO_PKG_VERSION"),
         args.task,
@@ -190,25 +192,19 @@ async fn run_async(args: DemoArgs) -> Result<(), CliError> {
         sizes.states,
         sizes.pool,
         sizes.seed,
+        evaluation.seconds,
+        selection_seconds,
         models
             .iter()
             .map(|(c, n, h)| format!("{c} `{n}` sha256 {}", &h[..h.len().min(12)]))
             .collect::<Vec<_>>()
             .join(", ")
     );
-    let md = tables::markdown(
-        &policy_table,
-        &validation,
-        &evaluation.fidelity,
-        &selection_rows,
-        &scaling_rows,
-        &header,
-    );
-    let report = Report {
+    let data = Report {
         sizes: &sizes,
         task: &args.task,
         instruction: world.instruction(),
-        models,
+        models: models.clone(),
         policy_evaluation: &policy_table,
         evaluator_validation: &validation,
         world_model_fidelity: &evaluation.fidelity,
@@ -217,39 +213,73 @@ async fn run_async(args: DemoArgs) -> Result<(), CliError> {
         policy_records: &evaluation.outcomes,
         selection_records: &states,
     };
-    write_outputs(&args.out, &md, &report, &evaluation.strips)?;
+    let strips = write_strips(&args.out, &evaluation.strips)?;
+    let mut document = tables::document(
+        "pelican demo report",
+        &intro,
+        &tables::Tables {
+            policy: &policy_table,
+            validation: &validation,
+            fidelity: &evaluation.fidelity,
+            selection: &selection_rows,
+            scaling: &scaling_rows,
+            strips: &strips,
+        },
+    );
+    document.data = serde_json::to_value(&data).map_err(|e| CliError::Model(e.to_string()))?;
+    let mut manifest = pelican_report::Manifest::now();
+    manifest.models = models
+        .iter()
+        .map(|(component, name, sha256)| pelican_report::ModelEntry {
+            component: component.clone(),
+            name: name.clone(),
+            sha256: sha256.clone(),
+        })
+        .collect();
+    manifest.seeds.insert("demo".into(), sizes.seed);
+    manifest.settings.insert(
+        "sizes".into(),
+        serde_json::to_value(&sizes).map_err(|e| CliError::Model(e.to_string()))?,
+    );
+    manifest
+        .settings
+        .insert("task".into(), args.task.clone().into());
+    let written = pelican_report::write_report(&args.out, &document, &manifest)
+        .map_err(|e| CliError::Model(format!("writing the report: {e}")))?;
     if let Some((stop, handle)) = server {
         let _ = stop.send(());
         let _ = handle.await;
     }
+    let md = std::fs::read_to_string(&written.markdown).map_err(|source| CliError::Read {
+        path: written.markdown.clone(),
+        source,
+    })?;
     println!("{md}");
-    eprintln!("wrote {}", args.out.join("report.md").display());
+    eprintln!(
+        "wrote {} and {}",
+        written.markdown.display(),
+        written.html.display()
+    );
     Ok(())
 }
 
-fn write_outputs(
-    out: &Path,
-    md: &str,
-    report: &Report<'_>,
-    strips: &[policy_eval::Strip],
-) -> Result<(), CliError> {
-    let write_err = |path: &Path| {
-        let path = path.to_path_buf();
-        move |source| CliError::Read { path, source }
-    };
+/// GIF strips of predicted beside simulated frames; their paths relative to `out`.
+fn write_strips(out: &Path, strips: &[policy_eval::Strip]) -> Result<Vec<String>, CliError> {
     let gifs = out.join("rollouts");
-    std::fs::create_dir_all(&gifs).map_err(write_err(&gifs))?;
-    let md_path = out.join("report.md");
-    std::fs::write(&md_path, md).map_err(write_err(&md_path))?;
-    let json_path = out.join("report.json");
-    let json = serde_json::to_string_pretty(report).map_err(|e| CliError::Model(e.to_string()))?;
-    std::fs::write(&json_path, json).map_err(write_err(&json_path))?;
-    for strip in strips {
-        let path = gifs.join(format!("{}.gif", strip.name));
-        pelican_report::write_gif_strip(&path, &strip.predicted, &strip.truth)
-            .map_err(|e| CliError::Model(format!("{}: {e}", path.display())))?;
-    }
-    Ok(())
+    std::fs::create_dir_all(&gifs).map_err(|source| CliError::Read {
+        path: gifs.clone(),
+        source,
+    })?;
+    strips
+        .iter()
+        .map(|strip| {
+            let file = format!("rollouts/{}.gif", strip.name);
+            let path = out.join(&file);
+            pelican_report::write_gif_strip(&path, &strip.predicted, &strip.truth)
+                .map_err(|e| CliError::Model(format!("{}: {e}", path.display())))?;
+            Ok(file)
+        })
+        .collect()
 }
 
 async fn connect(addr: &str) -> Result<Channel, CliError> {

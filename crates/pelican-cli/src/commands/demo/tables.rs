@@ -2,6 +2,9 @@
 //! and written as JSON (every number) and Markdown (the report's tables).
 
 use pelican_proto::v1;
+use pelican_report::{
+    Bar, BarChart, BarGroup, Figure, Interval, Report, ScatterPlot, ScatterPoint, Section, Table,
+};
 use pelican_stats::{SelectionTrial, calibration, selection_metrics, spearman, wilson_interval};
 use serde::Serialize;
 
@@ -300,126 +303,264 @@ fn pct(r: &Rate) -> String {
 }
 
 fn opt(v: Option<f64>, digits: usize) -> String {
-    v.map_or("undefined".to_string(), |v| format!("{v:.digits$}"))
+    v.map_or(pelican_report::format::UNDEFINED.to_string(), |v| {
+        format!("{v:.digits$}")
+    })
 }
 
-fn metric_md(name: &str, m: &Metric, digits: usize) -> String {
-    let ci = m.ci.map_or("undefined".into(), |(l, u)| {
-        format!("[{l:.digits$}, {u:.digits$}]")
-    });
-    let p = m.p_value.map_or("".into(), |p| format!("{p:.3}"));
-    format!("| {name} | {} | {p} | {ci} |\n", opt(m.value, digits))
+fn metric_row(name: &str, m: &Metric, digits: usize) -> Vec<String> {
+    let ci =
+        m.ci.map_or(pelican_report::format::UNDEFINED.into(), |(l, u)| {
+            format!("[{l:.digits$}, {u:.digits$}]")
+        });
+    let p = m
+        .p_value
+        .map_or(String::new(), pelican_report::format::p_value);
+    vec![name.to_string(), opt(m.value, digits), p, ci]
 }
 
-pub fn markdown(
-    policy: &PolicyTable,
-    validation: &[ValidationRow],
-    fidelity: &Fidelity,
-    selection: &[SelectionRow],
-    scaling: &[ScalingRow],
-    header: &str,
-) -> String {
-    let mut md = String::from(header);
-    md.push_str(&format!(
-        "\n## Policy evaluation ({} test conditions per checkpoint)\n\n\
-         Simulator = ground truth of the reference world; estimated = the evaluator's success \
-         decisions (q >= tau_succ) on world-model rollouts of the same actions. Intervals are 95 % \
-         Wilson intervals.\n\n\
-         | checkpoint | simulator success | estimated (world model + evaluator) | evaluator on simulator video | mean q |\n\
-         |---|---|---|---|---|\n",
-        policy.conditions
-    ));
-    for r in &policy.rows {
-        md.push_str(&format!(
-            "| {} | {} | {} | {} | {:.3} |\n",
-            r.policy,
+fn interval(r: &Rate) -> Option<Interval> {
+    Some(Interval::new(r.lower, r.upper))
+}
+
+/// Everything the demo measured, as one report document (Markdown, HTML with SVG plots, JSON).
+pub struct Tables<'a> {
+    pub policy: &'a PolicyTable,
+    pub validation: &'a [ValidationRow],
+    pub fidelity: &'a Fidelity,
+    pub selection: &'a [SelectionRow],
+    pub scaling: &'a [ScalingRow],
+    /// GIF strips (relative paths) of predicted beside simulated rollouts.
+    pub strips: &'a [String],
+}
+
+pub fn document(title: &str, intro: &str, t: &Tables<'_>) -> Report {
+    let mut policy_table = Table::new([
+        "checkpoint",
+        "simulator success",
+        "estimated (world model + evaluator)",
+        "evaluator on simulator video",
+        "mean q",
+    ]);
+    for r in &t.policy.rows {
+        policy_table.push_row([
+            r.policy.clone(),
             pct(&r.simulator),
             pct(&r.estimated),
             pct(&r.evaluator_on_simulator_video),
-            r.mean_q
-        ));
+            format!("{:.3}", r.mean_q),
+        ]);
     }
-    md.push_str(
-        "\nRanking agreement of the estimates with the simulator (paired bootstrap over \
-         conditions, 1,000 resamples, 95 %):\n\n| metric | value | p-value | 95 % CI |\n|---|---|---|---|\n",
+    let mut agreement = Table::new(["metric", "value", "p-value", "95 % CI"]).with_caption(
+        "Ranking agreement of the estimates with the simulator (paired bootstrap over \
+         conditions, 1,000 resamples)",
     );
-    md.push_str(&metric_md("Pearson r", &policy.pearson, 3));
-    md.push_str(&metric_md("Spearman rho", &policy.spearman, 3));
-    md.push_str(&metric_md("Kendall tau-b", &policy.kendall, 3));
-    md.push_str(&metric_md("MMRV", &policy.mmrv, 3));
-    md.push_str(&metric_md("MAE (pp)", &policy.mae_pp, 1));
+    for row in [
+        metric_row("Pearson r", &t.policy.pearson, 3),
+        metric_row("Spearman rho", &t.policy.spearman, 3),
+        metric_row("Kendall tau-b", &t.policy.kendall, 3),
+        metric_row("MMRV", &t.policy.mmrv, 3),
+        metric_row("MAE (pp)", &t.policy.mae_pp, 1),
+    ] {
+        agreement.push_row(row);
+    }
+    let scatter = Figure::Scatter(ScatterPlot {
+        title: "Estimated vs simulator success per checkpoint".into(),
+        x_label: "simulator success".into(),
+        y_label: "estimated success".into(),
+        x_range: (0.0, 1.0),
+        y_range: (0.0, 1.0),
+        diagonal: true,
+        points: t
+            .policy
+            .rows
+            .iter()
+            .map(|r| ScatterPoint {
+                label: r.policy.clone(),
+                x: r.simulator.value,
+                y: r.estimated.value,
+                x_interval: interval(&r.simulator),
+                y_interval: interval(&r.estimated),
+            })
+            .collect(),
+    });
+    let policy = Section::new(format!(
+        "Policy evaluation ({} test conditions per checkpoint)",
+        t.policy.conditions
+    ))
+    .text(
+        "Simulator = ground truth of the reference world; estimated = the evaluator's success \
+         decisions (q >= tau_succ) on world-model rollouts of the same actions. Intervals are \
+         95 % Wilson intervals.",
+    )
+    .table(policy_table)
+    .table(agreement)
+    .figure(scatter);
 
-    md.push_str(
-        "\n## Evaluator validation\n\nLabels from the simulator; decision threshold 0.5; \
-         progress MAE in levels (0-4).\n\n\
-         | videos | n | accuracy | balanced acc. | F1 | AUROC | ECE | progress MAE | progress Spearman |\n\
-         |---|---|---|---|---|---|---|---|---|\n",
-    );
-    for v in validation {
-        md.push_str(&format!(
-            "| {} | {} | {:.3} | {} | {} | {} | {:.3} | {:.2} | {} |\n",
-            v.videos,
-            v.n,
-            v.accuracy,
+    let mut validation = Table::new([
+        "videos",
+        "n",
+        "accuracy",
+        "balanced acc.",
+        "F1",
+        "AUROC",
+        "ECE",
+        "progress MAE (levels)",
+        "progress Spearman",
+    ]);
+    for v in t.validation {
+        validation.push_row([
+            v.videos.clone(),
+            v.n.to_string(),
+            format!("{:.3}", v.accuracy),
             opt(v.balanced_accuracy, 3),
             opt(v.f1, 3),
             opt(v.auroc, 3),
-            v.ece,
-            v.progress_mae_levels,
-            opt(v.progress_spearman, 3)
-        ));
+            format!("{:.3}", v.ece),
+            format!("{:.2}", v.progress_mae_levels),
+            opt(v.progress_spearman, 3),
+        ]);
     }
+    let validation = Section::new("Evaluator validation")
+        .text("Labels from the simulator; decision threshold 0.5.")
+        .table(validation);
 
-    md.push_str(&format!(
-        "\n## World-model fidelity ({} clips, predicted frames 1..F against the simulator)\n\n\
-         | predictor | PSNR (dB) | SSIM |\n|---|---|---|\n\
-         | world model (action values + action video) | {:.2} | {:.3} |\n\
-         | copy the first frame | {:.2} | {:.3} |\n\n\
-         PSNR by frame: {}\n",
-        fidelity.clips,
-        fidelity.psnr_db,
-        fidelity.ssim,
-        fidelity.copy_first_psnr_db,
-        fidelity.copy_first_ssim,
-        fidelity
-            .psnr_by_frame
+    let f = t.fidelity;
+    let fidelity = Section::new(format!(
+        "World-model fidelity ({} clips, predicted frames 1..F against the simulator)",
+        f.clips
+    ))
+    .table(
+        Table::new(["predictor", "PSNR (dB)", "SSIM"])
+            .row([
+                "world model (action values + action video)".to_string(),
+                format!("{:.2}", f.psnr_db),
+                format!("{:.3}", f.ssim),
+            ])
+            .row([
+                "copy the first frame".to_string(),
+                format!("{:.2}", f.copy_first_psnr_db),
+                format!("{:.3}", f.copy_first_ssim),
+            ]),
+    )
+    .text(format!(
+        "PSNR by predicted frame (dB): {}",
+        f.psnr_by_frame
             .iter()
             .map(|v| format!("{v:.1}"))
             .collect::<Vec<_>>()
             .join(", ")
     ));
+    let fidelity = t.strips.iter().fold(fidelity, |s, file| {
+        s.image(
+            file.clone(),
+            format!("{file}: world model (left) beside the simulator (right)"),
+        )
+    });
 
-    md.push_str(
-        "\n## Action selection\n\nSuccess of the executed candidate; gain over the single \
-         sample in percentage points with a 95 % paired bootstrap interval; selection recall = \
-         success among states whose pool holds a success.\n\n\
-         | method | success | gain (pp) | oracle gap (pp) | selection recall |\n|---|---|---|---|---|\n",
-    );
-    for r in selection {
-        md.push_str(&format!(
-            "| {} | {} | {:+.1} [{:+.1}, {:+.1}] | {:.1} | {} |\n",
-            r.method,
+    let mut selection = Table::new([
+        "method",
+        "success",
+        "gain (pp, 95 % CI)",
+        "oracle gap (pp)",
+        "selection recall",
+    ]);
+    for r in t.selection {
+        selection.push_row([
+            r.method.clone(),
             pct(&r.success),
-            r.gain_pp,
-            r.gain_ci_pp.0,
-            r.gain_ci_pp.1,
-            r.oracle_gap_pp,
+            format!(
+                "{:+.1} [{:+.1}, {:+.1}]",
+                r.gain_pp, r.gain_ci_pp.0, r.gain_ci_pp.1
+            ),
+            format!("{:.1}", r.oracle_gap_pp),
             r.selection_recall
-                .map_or("undefined".into(), |v| format!("{:.1} %", 100.0 * v))
-        ));
+                .map_or(pelican_report::format::UNDEFINED.into(), |v| {
+                    format!("{:.1} %", 100.0 * v)
+                }),
+        ]);
     }
-    md.push_str(
-        "\n## Test-time scaling\n\n| M | pelican success | any success in the first M | seconds per decision | x M=1 |\n|---|---|---|---|---|\n",
-    );
-    for s in scaling {
-        md.push_str(&format!(
-            "| {} | {} | {:.1} % | {:.2} | {:.2} |\n",
-            s.m,
+    let bars = Figure::Bars(BarChart {
+        title: "Best-of-N success by method".into(),
+        y_label: "success".into(),
+        y_range: (0.0, 1.0),
+        series: vec!["success".into()],
+        groups: t
+            .selection
+            .iter()
+            .map(|r| BarGroup {
+                label: r.method.clone(),
+                bars: vec![Some(Bar {
+                    value: r.success.value,
+                    interval: interval(&r.success),
+                })],
+            })
+            .collect(),
+    });
+    let selection = Section::new("Action selection")
+        .text(
+            "Success of the executed candidate; gain over the single sample with a 95 % paired \
+             bootstrap interval over states; selection recall = success among states whose pool \
+             holds a success.",
+        )
+        .table(selection)
+        .figure(bars);
+
+    let mut scaling = Table::new([
+        "M",
+        "pelican success",
+        "any success in the first M",
+        "seconds per decision",
+        "x M=1",
+    ]);
+    for s in t.scaling {
+        scaling.push_row([
+            s.m.to_string(),
             pct(&s.success),
-            100.0 * s.any_success,
-            s.seconds_per_decision,
-            s.slowdown_vs_m1
-        ));
+            format!("{:.1} %", 100.0 * s.any_success),
+            format!("{:.2}", s.seconds_per_decision),
+            format!("{:.2}", s.slowdown_vs_m1),
+        ]);
     }
-    md
+    let max_seconds = t
+        .scaling
+        .iter()
+        .map(|s| s.seconds_per_decision)
+        .fold(0.0, f64::max);
+    let scaling_bars = Figure::Bars(BarChart {
+        title: "Success and seconds per decision against M".into(),
+        y_label: "success / seconds (scaled to the slowest)".into(),
+        y_range: (0.0, 1.0),
+        series: vec!["success".into(), "seconds / max".into()],
+        groups: t
+            .scaling
+            .iter()
+            .map(|s| BarGroup {
+                label: format!("M = {}", s.m),
+                bars: vec![
+                    Some(Bar {
+                        value: s.success.value,
+                        interval: interval(&s.success),
+                    }),
+                    Some(Bar {
+                        value: s.seconds_per_decision / max_seconds.max(1e-9),
+                        interval: None,
+                    }),
+                ],
+            })
+            .collect(),
+    });
+    let scaling = Section::new("Test-time scaling")
+        .table(scaling)
+        .figure(scaling_bars);
+
+    let mut report = Report::new(title)
+        .with_section(Section::new("About this run").text(intro))
+        .with_section(policy)
+        .with_section(validation)
+        .with_section(fidelity)
+        .with_section(selection)
+        .with_section(scaling);
+    report.subtitle = Some("pelican demo on the embedded default models".into());
+    report
 }
