@@ -355,6 +355,17 @@ impl Selector {
             .await?;
         let chosen = choose(&judged, request.rule, seed)?;
         let timings = stage_timings(&judged, started.elapsed());
+        for (stage, took) in [
+            ("render", timings.render),
+            ("encode", timings.encode),
+            ("rollout", timings.rollout),
+            ("decode", timings.decode),
+            ("score", timings.score),
+            ("selection_total", timings.total),
+        ] {
+            metrics::histogram!("pelican_stage_seconds", "stage" => stage)
+                .record(took.as_secs_f64());
+        }
         let judged = Arc::new(judged);
         if judged.candidates.len() == judged.requested {
             self.cache.insert(key, judged.clone());

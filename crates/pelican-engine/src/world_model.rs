@@ -390,6 +390,8 @@ impl Drop for RolloutStream {
 #[derive(Debug, Clone)]
 pub struct WorldModelHandle {
     jobs: std_mpsc::SyncSender<Job>,
+    /// Requests queued and not yet taken by the model thread (the `pelican_queue_depth` gauge).
+    waiting: Arc<std::sync::atomic::AtomicUsize>,
     limits: Arc<ModelLimits>,
     versions: Vec<ModelVersion>,
     health: watch::Receiver<bool>,
@@ -475,10 +477,12 @@ impl WorldModelHandle {
         ];
         let (jobs, receiver) = std_mpsc::sync_channel::<Job>(queue.capacity);
         let (health_tx, health) = watch::channel(true);
+        let waiting = Arc::new(std::sync::atomic::AtomicUsize::new(0));
         let runner = ModelThread {
             model,
             tokenizer,
             max_batch: queue.max_batch,
+            waiting: waiting.clone(),
         };
         std::thread::Builder::new()
             .name("world-model".into())
@@ -489,6 +493,7 @@ impl WorldModelHandle {
         tracing::info!(model = %dir.display(), sha256 = %versions[0].sha256, "world model loaded");
         Ok(Self {
             jobs,
+            waiting,
             limits,
             versions,
             health,
@@ -523,7 +528,15 @@ impl WorldModelHandle {
             submitted: Instant::now(),
             out,
         };
-        self.jobs.try_send(job).map_err(|e| match e {
+        // Counted before sending so the model thread never sees the count go below zero.
+        self.waiting.fetch_add(1, Ordering::Relaxed);
+        let sent = self.jobs.try_send(job);
+        if sent.is_err() {
+            self.waiting.fetch_sub(1, Ordering::Relaxed);
+        }
+        metrics::gauge!("pelican_queue_depth", "backend" => "world-model")
+            .set(self.waiting.load(Ordering::Relaxed) as f64);
+        sent.map_err(|e| match e {
             std_mpsc::TrySendError::Full(_) => EngineError::Overloaded {
                 what: "world-model queue".into(),
                 limit: self.capacity,
@@ -551,12 +564,18 @@ struct ModelThread {
     model: WorldModel,
     tokenizer: Box<dyn VideoTokenizer>,
     max_batch: usize,
+    waiting: Arc<std::sync::atomic::AtomicUsize>,
 }
 
 impl ModelThread {
     fn serve(self, jobs: std_mpsc::Receiver<Job>, health: watch::Sender<bool>) {
         let _guard = HealthGuard(health);
         while let Ok(job) = jobs.recv() {
+            let left = self
+                .waiting
+                .fetch_sub(1, Ordering::Relaxed)
+                .saturating_sub(1);
+            metrics::gauge!("pelican_queue_depth", "backend" => "world-model").set(left as f64);
             if job.cancel.load(Ordering::Relaxed) || job.out.is_closed() {
                 continue;
             }

@@ -199,6 +199,9 @@ fn run_thread<B: BatchBackend>(
             pending.push_back(job);
         }
         let batch = next_batch(&mut pending, backend.max_batch_cost(), name);
+        // Work still waiting behind this batch (what admission control bounds).
+        metrics::gauge!("pelican_queue_depth", "backend" => name.to_string())
+            .set(pending.len() as f64);
         if batch.is_empty() {
             continue;
         }
@@ -216,6 +219,8 @@ fn run_thread<B: BatchBackend>(
         health.send_replace(healthy);
         metrics::histogram!("pelican_batch_size", "backend" => name.to_string())
             .record(batch.len() as f64);
+        metrics::histogram!("pelican_stage_seconds", "stage" => name.to_string())
+            .record(run.as_secs_f64());
         let batch_size = batch.len();
         let mut results = results.into_iter();
         for job in batch {
