@@ -1,36 +1,29 @@
-//! End-to-end: `Rollouts.GenerateRollouts` on a tiny random world-model checkpoint built here
-//! (a `DitConfig::tiny()` DiT with unified 28-d actions and a fitted `PatchTokenizer`).
+//! End-to-end: `Rollouts.GenerateRollouts` on the tiny random world-model checkpoint of
+//! `pelican_tests::fixtures` (a `DitConfig::tiny()` DiT with unified 28-d actions and a fitted
+//! `PatchTokenizer`).
 
-use std::path::Path;
 use std::time::Instant;
 
-use candle_core::{Device, Tensor};
 use futures::StreamExt;
-use pelican_embodiment::CameraSpec;
 use pelican_embodiment::registry::bundled_robots_dir;
 use pelican_engine::EngineError;
 use pelican_engine::embodiment::Embodiments;
 use pelican_engine::validation::FieldPath;
 use pelican_engine::world_model::{
-    RolloutsInput, TASKS_FILE, TOKENIZER_DIR, ValidGenerateRollouts, WorldModelHandle,
-    WorldModelQueueConfig,
+    RolloutsInput, ValidGenerateRollouts, WorldModelHandle, WorldModelQueueConfig,
 };
-use pelican_models::tokenizer::PatchTokenizer;
-use pelican_models::tokenizer::patch::PatchTokenizerConfig;
-use pelican_models::world_model::{DitConfig, Params, WorldModel};
 use pelican_proto::v1;
 use pelican_proto::v1::rollouts_client::RolloutsClient;
 use pelican_server::{Backends, ServerConfig};
 use pelican_tests::TestServer;
-use tonic::Code;
-use tonic_health::pb::HealthCheckRequest;
-use tonic_health::pb::health_check_response::ServingStatus;
-use tonic_health::pb::health_client::HealthClient;
-
 use pelican_tests::fixtures::{
     ROWS, SIZE, TASKS, initial_frame, panda_trajectory, small_camera,
     write_tiny_world_model as write_checkpoint,
 };
+use tonic::Code;
+use tonic_health::pb::HealthCheckRequest;
+use tonic_health::pb::health_check_response::ServingStatus;
+use tonic_health::pb::health_client::HealthClient;
 
 fn request(emb: &Embodiments, candidates: usize, seed: u64) -> v1::GenerateRolloutsRequest {
     v1::GenerateRolloutsRequest {

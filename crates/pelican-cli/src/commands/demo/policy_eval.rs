@@ -125,7 +125,8 @@ fn capped_psnr(db: f64) -> f64 {
     if db.is_finite() { db.min(100.0) } else { 100.0 }
 }
 
-async fn score(
+/// ScoreRollouts of `videos` with the task's instruction and checklist.
+pub(super) async fn score(
     clients: &mut Clients,
     world: &ReferenceWorld,
     videos: Vec<v1::Video>,

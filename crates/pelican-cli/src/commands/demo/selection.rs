@@ -89,20 +89,9 @@ async fn vlm_direct(
             ))
         })
         .collect::<Result<Vec<_>, CliError>>()?;
-    let reply = clients
-        .evaluator
-        .score_rollouts(v1::ScoreRolloutsRequest {
-            videos,
-            instruction: world.instruction().to_string(),
-            checklist: Some(wire::checklist(world.checklist())),
-            lambda: None,
-            tau_succ: None,
-        })
-        .await
-        .map_err(wire::rpc("ScoreRollouts"))?
-        .into_inner();
+    let scores = super::policy_eval::score(clients, world, videos).await?;
     let mut best = (0, f64::NEG_INFINITY);
-    for (i, s) in reply.scores.iter().enumerate() {
+    for (i, s) in scores.iter().enumerate() {
         if s.u > best.1 {
             best = (i, s.u);
         }
