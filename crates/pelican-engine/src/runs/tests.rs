@@ -589,6 +589,8 @@ async fn the_deadline_stops_a_slow_run() {
     .await
     .unwrap_err();
     assert!(matches!(err, EngineError::DeadlineExceeded { .. }), "{err}");
+    // How many items finish before the deadline depends on the machine's load (none on a busy
+    // one); what must hold is that the run stopped short of the end.
     let stored = f.store.result_count("r1").unwrap();
-    assert!(stored >= 1 && stored < (3 * CONDITIONS) as u64, "{stored}");
+    assert!(stored < (3 * CONDITIONS) as u64, "{stored}");
 }
