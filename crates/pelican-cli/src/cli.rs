@@ -503,6 +503,56 @@ pub enum TrainCommand {
     /// The world-model recipe (flow matching, teacher forcing, 4-step distillation) on
     /// pre-encoded latent clips; rerunning the same command resumes.
     WorldModel(TrainWorldModelArgs),
+    /// The Qwen3-VL evaluator (report Sec. 4.1): stage full trains a small Qwen3-VL and its
+    /// q / p / a heads from scratch on episode folders and writes a model folder; stage lora
+    /// trains a PEFT LoRA adapter + heads on a frozen --base. Rerunning the same command
+    /// resumes; a JSON summary with validation metrics is printed at the end.
+    Evaluator(TrainEvaluatorArgs),
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum EvaluatorStageArg {
+    /// Base model and heads from scratch (writes a servable model folder).
+    Full,
+    /// PEFT LoRA adapter + heads on a frozen --base (writes an adapter folder).
+    Lora,
+}
+
+#[derive(Debug, clap::Args)]
+pub struct TrainEvaluatorArgs {
+    /// Episode folders (episodes-v1: `pelican sim generate`, `pelican imagine`); repeat for
+    /// several tasks.
+    #[arg(long, required = true)]
+    pub data: Vec<PathBuf>,
+    /// Held-out episode folders for the final validation; without them every 10th training
+    /// episode is held out.
+    #[arg(long)]
+    pub val_data: Vec<PathBuf>,
+    /// Output folder: the model folder (stage full) or the adapter folder (stage lora), with
+    /// the heads and the resumable training state.
+    #[arg(long)]
+    pub out: PathBuf,
+    #[arg(long, value_enum, default_value = "full")]
+    pub stage: EvaluatorStageArg,
+    /// The stage-full model folder the adapter is trained on (stage lora).
+    #[arg(long, required_if_eq("stage", "lora"))]
+    pub base: Option<PathBuf>,
+    /// Optimisation steps (default 500 for full, 300 for lora).
+    #[arg(long)]
+    pub steps: Option<u64>,
+    /// Clips per step (default 8).
+    #[arg(long)]
+    pub batch: Option<usize>,
+    /// Peak learning rate (default 1e-3 for full, 2e-3 for lora).
+    #[arg(long)]
+    pub lr: Option<f64>,
+    /// Seed of the initialisation, clip order and corruptions.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// JSON training settings (any fields of the trainer config, e.g. {"model": {..},
+    /// "invalid_rate": 0.25}); the flags above override it.
+    #[arg(long)]
+    pub config: Option<PathBuf>,
 }
 
 #[derive(Debug, clap::Args)]

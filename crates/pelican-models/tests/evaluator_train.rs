@@ -88,7 +88,8 @@ fn check_gradients(t: &EvaluatorTrainer, names: &[&str], eps: f64) {
         })
         .expect("a mixed batch");
     let vars = t.trainable_vars();
-    let loss = t.loss(&clips).unwrap();
+    // The auxiliary video loss takes part, so its path is checked too.
+    let loss = t.loss_with_aux(&clips, 0.5).unwrap();
     let grads = loss.total.backward().unwrap();
     // Every variable must receive a gradient: a forward-only op would cut it silently.
     for (name, v) in &vars {
@@ -138,7 +139,13 @@ fn check_gradients(t: &EvaluatorTrainer, names: &[&str], eps: f64) {
         let eval = |sign: f64| -> f64 {
             v.set(&(&w0 + d.affine(sign * eps, 0.0).unwrap()).unwrap())
                 .unwrap();
-            f64::from(t.loss(&clips).unwrap().total.to_scalar::<f32>().unwrap())
+            f64::from(
+                t.loss_with_aux(&clips, 0.5)
+                    .unwrap()
+                    .total
+                    .to_scalar::<f32>()
+                    .unwrap(),
+            )
         };
         let numeric = (eval(1.0) - eval(-1.0)) / (2.0 * eps);
         v.set(&w0).unwrap();
@@ -487,4 +494,42 @@ fn rerunning_resumes_where_the_checkpoint_left_off() {
         .unwrap_err()
         .to_string();
     assert!(err.contains("batch_size") && err.contains("seed"), "{err}");
+}
+
+/// Seconds per step of the demo-size model at batch 8 on 64 x 64 x 17-frame clips, by phase.
+/// Run in release: `cargo test --release -p pelican-models --test evaluator_train -- --ignored
+/// --nocapture step_timing`.
+#[test]
+#[ignore = "timing; run in release"]
+fn step_timing() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut cfg = EvaluatorTrainConfig {
+        steps: 6,
+        checkpoint_every: 0,
+        ..EvaluatorTrainConfig::default()
+    };
+    if let Ok(b) = std::env::var("PELICAN_TIMING_BATCH") {
+        cfg.batch_size = b.parse().unwrap();
+    }
+    let mut t = EvaluatorTrainer::new(cfg, dir.path(), None, vec![set(32, 1)], vec![]).unwrap();
+    let clip = &t.batch(1).unwrap()[0];
+    println!(
+        "prompt tokens {}, video grid {:?}, trainable parameters {}",
+        clip.prompt.input_ids.len(),
+        clip.prompt.video_grid_thw,
+        t.trainable_parameters()
+    );
+    t.run(&mut |p| {
+        println!(
+            "step {}: {:.2} s (data {:.2}, forward {:.2}, backward {:.2}, update {:.2})",
+            p.step,
+            p.step_s,
+            p.data_s,
+            p.forward_s,
+            p.backward_s,
+            p.step_s - p.data_s - p.forward_s - p.backward_s
+        );
+        true
+    })
+    .unwrap();
 }

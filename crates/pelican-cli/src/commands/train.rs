@@ -1,18 +1,27 @@
 //! `pelican train world-model`: the world-model training recipe of report Sec. 3.1 / 3.4
 //! (flow matching, teacher forcing, 4-step ODE distillation) on pre-encoded latent clips, with
 //! a progress bar; finished stages are skipped, so rerunning the same command resumes.
+//!
+//! `pelican train evaluator`: the Qwen3-VL evaluator of report Sec. 4.1 (stage full from
+//! scratch, stage lora on a frozen base) on episode folders, with a progress bar, resumable,
+//! ending with a JSON summary whose validation metrics come from `pelican_stats`.
 
 use candle_core::Device;
+use pelican_models::train::evaluator::{
+    EpisodeSet, EvaluatorStage, EvaluatorTrainConfig, EvaluatorTrainer, TrainError,
+    ValidationReport,
+};
 use pelican_models::train::{LatentDataset, WorldModelTrainSpec, train_world_model};
 use pelican_models::world_model::{DitConfig, TextSource};
 
 use super::world_model_data;
-use crate::cli::{TrainCommand, TrainWorldModelArgs};
+use crate::cli::{EvaluatorStageArg, TrainCommand, TrainEvaluatorArgs, TrainWorldModelArgs};
 use crate::error::CliError;
 
 pub fn run(command: TrainCommand) -> Result<(), CliError> {
     match command {
         TrainCommand::WorldModel(args) => world_model(args),
+        TrainCommand::Evaluator(args) => evaluator(args),
     }
 }
 
@@ -110,4 +119,151 @@ fn parse_spec(text: &str) -> Result<WorldModelTrainSpec, String> {
         *model = merged;
     }
     serde_json::from_value(value).map_err(|e| e.to_string())
+}
+
+/// Default steps / learning rate per stage, sized on the 2-core machine (see the README).
+fn stage_defaults(stage: EvaluatorStage) -> (u64, f64) {
+    match stage {
+        EvaluatorStage::Full => (500, 1e-3),
+        EvaluatorStage::Lora => (300, 2e-3),
+    }
+}
+
+fn evaluator(args: TrainEvaluatorArgs) -> Result<(), CliError> {
+    let stage = match args.stage {
+        EvaluatorStageArg::Full => EvaluatorStage::Full,
+        EvaluatorStageArg::Lora => EvaluatorStage::Lora,
+    };
+    let mut cfg = match &args.config {
+        Some(path) => {
+            let text = std::fs::read_to_string(path).map_err(|source| CliError::Read {
+                path: path.clone(),
+                source,
+            })?;
+            serde_json::from_str::<EvaluatorTrainConfig>(&text).map_err(|e| CliError::Input {
+                path: path.clone(),
+                reason: format!("expected evaluator training settings: {e}"),
+            })?
+        }
+        None => {
+            let (steps, lr) = stage_defaults(stage);
+            let mut c = EvaluatorTrainConfig {
+                steps,
+                ..EvaluatorTrainConfig::default()
+            };
+            c.optimizer.lr = lr;
+            c
+        }
+    };
+    cfg.stage = stage;
+    cfg.seed = args.seed;
+    if let Some(steps) = args.steps {
+        cfg.steps = steps;
+    }
+    if let Some(batch) = args.batch {
+        cfg.batch_size = batch;
+    }
+    if let Some(lr) = args.lr {
+        cfg.optimizer.lr = lr;
+    }
+    let load = |dirs: &[std::path::PathBuf]| -> Result<Vec<EpisodeSet>, CliError> {
+        dirs.iter()
+            .map(|d| {
+                EpisodeSet::load(d).map_err(|e| CliError::Input {
+                    path: d.clone(),
+                    reason: e.to_string(),
+                })
+            })
+            .collect()
+    };
+    let train = load(&args.data)?;
+    let val = load(&args.val_data)?;
+    let model_err = |e: TrainError| CliError::Model(e.to_string());
+    let mut trainer = EvaluatorTrainer::new(cfg, &args.out, args.base.as_deref(), train, val)
+        .map_err(model_err)?;
+    let start_step = trainer.step_count();
+    let total = trainer.config().steps;
+    let bar = indicatif::ProgressBar::new(total);
+    bar.set_style(
+        indicatif::ProgressStyle::with_template(
+            "{elapsed_precise} [{bar:30}] {pos}/{len} steps (eta {eta}) {msg}",
+        )
+        .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+    );
+    bar.set_position(start_step);
+    let mut recent: std::collections::VecDeque<f64> = std::collections::VecDeque::new();
+    let mut step_seconds = Vec::new();
+    trainer
+        .run(&mut |p| {
+            bar.set_position(p.step);
+            recent.push_back(p.loss);
+            if recent.len() > 20 {
+                recent.pop_front();
+            }
+            step_seconds.push(p.step_s);
+            let mean = recent.iter().sum::<f64>() / recent.len() as f64;
+            bar.set_message(format!(
+                "loss {:.3} (q {:.3} p {:.3} a {:.3}, aux {:.3}) avg20 {mean:.3} lr {:.1e} {:.2}s/step",
+                p.loss, p.loss_success, p.loss_progress, p.loss_validity, p.loss_aux, p.lr, p.step_s
+            ));
+            true
+        })
+        .map_err(model_err)?;
+    bar.finish_and_clear();
+    let validation = trainer.validate().map_err(model_err)?;
+    let metrics = validation.as_ref().map(validation_metrics).transpose()?;
+    if let Some(m) = &metrics {
+        let path = args.out.join("validation.json");
+        let text = serde_json::to_string_pretty(m).unwrap_or_default();
+        std::fs::write(&path, text).map_err(|source| CliError::Read {
+            path: path.clone(),
+            source,
+        })?;
+    }
+    let (train_episodes, val_episodes) = trainer.split_sizes();
+    let seconds_per_step = if step_seconds.is_empty() {
+        None
+    } else {
+        // the first step also warms caches: report the median
+        let mut s = step_seconds.clone();
+        s.sort_by(f64::total_cmp);
+        Some(s[s.len() / 2])
+    };
+    let batch = trainer.config().batch_size as f64;
+    let summary = serde_json::json!({
+        "stage": stage.name(),
+        "out": args.out.display().to_string(),
+        "steps": trainer.step_count(),
+        "steps_this_run": trainer.step_count() - start_step,
+        "batch": trainer.config().batch_size,
+        "final_loss": recent.back(),
+        "mean_loss_last_20": (!recent.is_empty()).then(|| recent.iter().sum::<f64>() / recent.len() as f64),
+        "seconds_per_step": seconds_per_step,
+        "clips_per_second": seconds_per_step.map(|s| batch / s),
+        "train_episodes": train_episodes,
+        "val_episodes": val_episodes,
+        "trainable_parameters": trainer.trainable_parameters(),
+        "validation": metrics,
+    });
+    println!("{summary}");
+    Ok(())
+}
+
+/// Success accuracy / AUROC / calibration, progress MAE and validity accuracy / AUROC of the
+/// held-out predictions.
+fn validation_metrics(v: &ValidationReport) -> Result<serde_json::Value, CliError> {
+    let stats = |e: pelican_stats::StatsError| CliError::Model(format!("validation metrics: {e}"));
+    let success =
+        pelican_stats::calibration::calibration(&v.success_labels, &v.q, 0.5).map_err(stats)?;
+    let validity =
+        pelican_stats::calibration::calibration(&v.valid_labels, &v.a, 0.5).map_err(stats)?;
+    Ok(serde_json::json!({
+        "episodes": v.episodes,
+        "clips": v.clips,
+        "success": success,
+        "success_rate_true": v.success_labels.iter().filter(|&&s| s).count() as f64 / v.episodes.max(1) as f64,
+        "success_rate_estimated": v.q.iter().sum::<f64>() / v.episodes.max(1) as f64,
+        "progress_mae_levels": v.progress_mae_levels,
+        "validity": validity,
+    }))
 }

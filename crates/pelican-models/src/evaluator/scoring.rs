@@ -282,6 +282,27 @@ pub fn batch_last_hidden(
     batch: &[ProcessedPrompt],
     share_prefix: bool,
 ) -> Result<Tensor, EvaluatorError> {
+    let (hidden, offset) = batch_hidden(model, processor, batch, share_prefix)?;
+    let rows = batch
+        .iter()
+        .enumerate()
+        .map(|(b, p)| hidden.i((b, p.input_ids.len() - 1 - offset)))
+        .collect::<Result<Vec<_>, _>>()?;
+    Ok(Tensor::stack(&rows, 0)?)
+}
+
+/// The forward of [`batch_last_hidden`] before the last tokens are picked: final hidden states
+/// (prompts, positions, hidden) of every position from `offset` on, where `offset` is the
+/// length of the shared text prefix that ran once (0 without sharing).
+pub fn batch_hidden(
+    model: &Qwen3VlModel,
+    processor: &Qwen3VlProcessor,
+    batch: &[ProcessedPrompt],
+    share_prefix: bool,
+) -> Result<(Tensor, usize), EvaluatorError> {
+    if batch.is_empty() {
+        return Err(EvaluatorError::input("videos", "no prompts in the batch"));
+    }
     let device = model.device();
     let lens: Vec<usize> = batch.iter().map(|p| p.input_ids.len()).collect();
     let max_len = lens.iter().copied().max().unwrap_or(0);
@@ -328,17 +349,11 @@ pub fn batch_last_hidden(
     };
     let shortest = lens.iter().copied().min().unwrap_or(0);
     // every row's last prompt token must lie after the shared prefix
-    let (hidden, offset) = if prefix > 0 && prefix < shortest {
+    Ok(if prefix > 0 && prefix < shortest {
         (model.forward_with_prefix(&inputs, prefix)?, prefix)
     } else {
         (model.forward(&inputs)?, 0)
-    };
-    let rows = lens
-        .iter()
-        .enumerate()
-        .map(|(b, &len)| hidden.i((b, len - 1 - offset)))
-        .collect::<Result<Vec<_>, _>>()?;
-    Ok(Tensor::stack(&rows, 0)?)
+    })
 }
 
 /// Length of the longest common prefix of all rows that holds no visual placeholder: it ends

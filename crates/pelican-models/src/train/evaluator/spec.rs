@@ -6,11 +6,13 @@
 //! tokenizer is the byte-level BPE of the parity fixtures (330 tokens with Qwen's special
 //! tokens), embedded so that a fresh folder needs nothing from the source tree.
 //!
-//! Processor settings: the video processor keeps the pixel budget of 16 frames of 64 x 64
-//! (`longest_edge` = 16 * 64 * 64), so simulator frames pass unresized (64 = 2 x 32 with patch 16
-//! and merge 2): per temporal patch 4 x 4 patches -> 2 x 2 = 4 merged tokens, 32 visual tokens
-//! per 16-frame clip. Larger frames are scaled down to the same budget, smaller ones up to at
-//! least `shortest_edge` pixels.
+//! Processor settings: the video processor's pixel budget is 16 frames of `frame_side` x
+//! `frame_side` (`shortest_edge` = `longest_edge` = 16 * side^2), so every clip is resized to
+//! that budget (aspect kept). With the default side 64, simulator frames pass unresized
+//! (64 = 2 x 32 with patch 16 and merge 2): per temporal patch 4 x 4 patches -> 2 x 2 = 4
+//! merged tokens, 32 visual tokens per 16-frame clip. Side 128 upsamples 64 x 64 frames to
+//! 8 x 8 patches -> 16 tokens per temporal patch (128 per clip): finer cells at 4x the visual
+//! tokens.
 
 use std::collections::BTreeMap;
 use std::path::Path;
@@ -62,7 +64,8 @@ pub struct ModelSpec {
     pub num_position_embeddings: usize,
     /// Standard deviation of the normal initialisation (transformers' `initializer_range`).
     pub initializer_range: f64,
-    /// Frame side the video pixel budget is sized for (16 frames of `frame_side`^2 pixels).
+    /// Side every video frame is resized to (the video processor's pixel budget is 16 frames
+    /// of `frame_side`^2 pixels; a multiple of 32 keeps square frames exact).
     pub frame_side: usize,
 }
 
@@ -199,11 +202,10 @@ impl ModelSpec {
             1024,
             4 * self.frame_side * self.frame_side,
         );
-        let mut video = pixel_config(
-            "Qwen3VLVideoProcessor",
-            1024,
-            16 * self.frame_side * self.frame_side,
-        );
+        // One pixel budget for both bounds: every clip is resized to 16 frames' worth of
+        // frame_side^2 pixels (aspect kept), so the visual token count is fixed.
+        let budget = 16 * self.frame_side * self.frame_side;
+        let mut video = pixel_config("Qwen3VLVideoProcessor", budget, budget);
         if let Some(o) = video.as_object_mut() {
             for (k, v) in [
                 ("cap_pixels_per_frame", json!(false)),

@@ -37,7 +37,7 @@ use super::spec::{ModelSpec, init_weights};
 use crate::evaluator::heads::PROGRESS_LEVELS;
 use crate::evaluator::model::read_checkpoint;
 use crate::evaluator::processor::ProcessedPrompt;
-use crate::evaluator::scoring::{batch_last_hidden, build_prompt};
+use crate::evaluator::scoring::{batch_hidden, batch_last_hidden, build_prompt};
 use crate::evaluator::{
     EvaluatorConfig, HeadOutputs, Qwen3VlConfig, Qwen3VlModel, Qwen3VlProcessor,
 };
@@ -89,6 +89,12 @@ pub struct EvaluatorTrainConfig {
     /// LoRA rank and alpha (stage `lora`; merge scale alpha / r).
     pub lora_rank: usize,
     pub lora_alpha: f64,
+    /// Weight of the auxiliary video loss at step 1, decaying linearly to 0 at the last step:
+    /// the heads are also applied to the mean final state of each clip's video tokens. It
+    /// gives the vision tower a direct gradient from the labels (through the last token alone
+    /// it arrives only once that token has learnt to attend to the video, which from scratch
+    /// takes far longer than a CPU run lasts). Training-only: serving reads the last token.
+    pub aux_video_weight: f64,
     /// Size of the from-scratch model (stage `full`).
     pub model: ModelSpec,
 }
@@ -106,6 +112,7 @@ impl Default for EvaluatorTrainConfig {
             checkpoint_every: 50,
             lora_rank: 8,
             lora_alpha: 16.0,
+            aux_video_weight: 1.0,
             model: ModelSpec::default(),
         }
     }
@@ -125,6 +132,7 @@ impl EvaluatorTrainConfig {
             ("val_fraction", self.val_fraction),
             ("optimizer.warmup_fraction", o.warmup_fraction),
             ("optimizer.min_lr_ratio", o.min_lr_ratio),
+            ("aux_video_weight", self.aux_video_weight.min(1.0)),
         ] {
             if !(v.is_finite() && (0.0..=1.0).contains(&v)) {
                 return Err(config_err(field, format!("{v} must lie in [0, 1]")));
@@ -181,11 +189,20 @@ pub struct EvaluatorTrainProgress {
     pub loss_success: f64,
     pub loss_progress: f64,
     pub loss_validity: f64,
+    /// The auxiliary video loss (same three terms on the pooled video states) and its weight.
+    pub loss_aux: f64,
+    pub aux_weight: f64,
     pub lr: f64,
     /// Global gradient norm before clipping.
     pub grad_norm: f64,
     /// Seconds this step took (data, forward, backward, update).
     pub step_s: f64,
+    /// Of which: building the batch (frame sampling, corruption, processor).
+    pub data_s: f64,
+    /// Of which: forward pass and loss.
+    pub forward_s: f64,
+    /// Of which: backward pass.
+    pub backward_s: f64,
     /// Seconds since this invocation started.
     pub elapsed_s: f64,
 }
@@ -203,10 +220,15 @@ pub struct Clip {
 /// Loss of one batch, with its parts as numbers.
 #[derive(Debug)]
 pub struct BatchLoss {
+    /// What is minimised: the last-token loss plus the weighted auxiliary video loss.
     pub total: Tensor,
+    /// The last-token loss (what serving reads) and its three terms.
+    pub main: f64,
     pub success: f64,
     pub progress: f64,
     pub validity: f64,
+    /// The auxiliary video loss (0 when its weight is 0).
+    pub aux: f64,
 }
 
 /// Held-out predictions and their simple metrics (the CLI adds AUROC and calibration).
@@ -647,14 +669,84 @@ impl EvaluatorTrainer {
             .collect())
     }
 
-    /// The loss of a batch through the training forward.
+    /// The last-token loss of a batch through the training forward.
     pub fn loss(&self, clips: &[Clip]) -> Result<BatchLoss> {
+        self.loss_with_aux(clips, 0.0)
+    }
+
+    /// The loss of a batch with the auxiliary video loss weighted by `aux_weight`.
+    pub fn loss_with_aux(&self, clips: &[Clip], aux_weight: f64) -> Result<BatchLoss> {
         if clips.is_empty() {
             return Err(config_err("batch", "no clips"));
         }
         let prompts: Vec<ProcessedPrompt> = clips.iter().map(|c| c.prompt.clone()).collect();
-        let hidden = self.hidden(&prompts, true)?;
-        let logits = self.heads.logits(&hidden)?;
+        let (last, video) = self.states(&prompts, aux_weight > 0.0)?;
+        let (main, success, progress, validity) = self.head_loss(&last, clips)?;
+        let scalar = |t: &Tensor| -> Result<f64> { Ok(f64::from(t.to_scalar::<f32>()?)) };
+        let main_value = scalar(&main)?;
+        let (total, aux) = match video {
+            Some(v) => {
+                let (aux, ..) = self.head_loss(&v, clips)?;
+                ((&main + aux.affine(aux_weight, 0.0)?)?, scalar(&aux)?)
+            }
+            None => (main, 0.0),
+        };
+        Ok(BatchLoss {
+            total,
+            main: main_value,
+            success,
+            progress,
+            validity,
+            aux,
+        })
+    }
+
+    /// Last-token final states (B, D) by the training forward and, with `pooled`, the mean
+    /// final state of each clip's video tokens (B, D). The last-token rows are the values
+    /// [`batch_last_hidden`] picks from the same forward.
+    fn states(
+        &self,
+        prompts: &[ProcessedPrompt],
+        pooled: bool,
+    ) -> Result<(Tensor, Option<Tensor>)> {
+        let model = self.model(true)?;
+        let (hidden, offset) = batch_hidden(&model, &self.processor, prompts, true)?;
+        let hidden = hidden.to_dtype(DType::F32)?;
+        let (b, s, d) = hidden.dims3()?;
+        let flat = hidden.reshape((b * s, d))?;
+        let dev = flat.device();
+        let last: Vec<u32> = prompts
+            .iter()
+            .enumerate()
+            .map(|(i, p)| (i * s + p.input_ids.len() - 1 - offset) as u32)
+            .collect();
+        let last = flat.index_select(&Tensor::from_vec(last, b, dev)?, 0)?;
+        if !pooled {
+            return Ok((last, None));
+        }
+        let video = self.model_cfg.video_token_id;
+        let mut w = vec![0f32; b * b * s];
+        for (i, p) in prompts.iter().enumerate() {
+            let pos: Vec<usize> = p
+                .input_ids
+                .iter()
+                .enumerate()
+                .skip(offset)
+                .filter(|(_, t)| **t == video)
+                .map(|(j, _)| j - offset)
+                .collect();
+            for &j in &pos {
+                w[i * b * s + i * s + j] = 1.0 / pos.len() as f32;
+            }
+        }
+        let pooled = Tensor::from_vec(w, (b, b * s), dev)?.matmul(&flat)?;
+        Ok((last, Some(pooled)))
+    }
+
+    /// `BCE(q, success) + CE(progress) + BCE(a, valid)` of the heads on `hidden` (B, D), the
+    /// first two over real clips only; returns the sum and the three terms.
+    fn head_loss(&self, hidden: &Tensor, clips: &[Clip]) -> Result<(Tensor, f64, f64, f64)> {
+        let logits = self.heads.logits(hidden)?;
         let dev = hidden.device();
         let b = clips.len();
         let vec = |f: &dyn Fn(&Clip) -> f32| -> Result<Tensor> {
@@ -686,12 +778,12 @@ impl EvaluatorTrainer {
         let l_validity = bce_with_logits(&logits.validity, &valid)?.mean_all()?;
         let total = ((&l_success + &l_progress)? + &l_validity)?;
         let scalar = |t: &Tensor| -> Result<f64> { Ok(f64::from(t.to_scalar::<f32>()?)) };
-        Ok(BatchLoss {
-            success: scalar(&l_success)?,
-            progress: scalar(&l_progress)?,
-            validity: scalar(&l_validity)?,
+        Ok((
             total,
-        })
+            scalar(&l_success)?,
+            scalar(&l_progress)?,
+            scalar(&l_validity)?,
+        ))
     }
 
     /// One optimisation step.
@@ -699,8 +791,13 @@ impl EvaluatorTrainer {
         let t0 = Instant::now();
         let step = self.step + 1;
         let clips = self.batch(step)?;
-        let loss = self.loss(&clips)?;
+        let data_s = t0.elapsed().as_secs_f64();
+        let steps = self.cfg.steps.max(1) as f64;
+        let aux_weight = self.cfg.aux_video_weight * (1.0 - (step - 1) as f64 / steps);
+        let loss = self.loss_with_aux(&clips, aux_weight)?;
+        let forward_s = t0.elapsed().as_secs_f64() - data_s;
         let grads = loss.total.backward()?;
+        let backward_s = t0.elapsed().as_secs_f64() - data_s - forward_s;
         let lr = self.cfg.optimizer.lr_at(step, self.cfg.steps);
         let grad_norm = self.opt.step(&grads, lr)?;
         self.step = step;
@@ -708,16 +805,21 @@ impl EvaluatorTrainer {
             stage: self.cfg.stage.name(),
             step,
             total_steps: self.cfg.steps,
-            loss: f64::from(loss.total.to_scalar::<f32>()?),
+            loss: loss.main,
             loss_success: loss.success,
             loss_progress: loss.progress,
             loss_validity: loss.validity,
+            loss_aux: loss.aux,
+            aux_weight,
             lr,
             grad_norm,
             step_s: t0.elapsed().as_secs_f64(),
+            data_s,
+            forward_s,
+            backward_s,
             elapsed_s: self.started.elapsed().as_secs_f64(),
         };
-        if !progress.loss.is_finite() {
+        if !(progress.loss.is_finite() && progress.loss_aux.is_finite()) {
             return Err(config_err(
                 "lr",
                 format!(
