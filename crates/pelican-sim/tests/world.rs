@@ -338,13 +338,17 @@ fn cube_pixels_have_the_cube_colour_and_hidden_objects_are_not_drawn() {
         .unwrap();
     let p = img.get_pixel(u.round() as u32, v.round() as u32).0;
     assert!(
-        p[2] > p[0] + 40 && p[2] > p[1] + 40,
+        u16::from(p[2]) > u16::from(p[0]) + 40 && u16::from(p[2]) > u16::from(p[1]) + 40,
         "top face is blue: {p:?}"
     );
     // the cube spans at least 5 px at 64x64
     let blue = img
         .pixels()
-        .filter(|p| p.0[2] > 100 && p.0[2] > p.0[0] + 40 && p.0[2] > p.0[1] + 40)
+        .filter(|p| {
+            p.0[2] > 100
+                && u16::from(p.0[2]) > u16::from(p.0[0]) + 40
+                && u16::from(p.0[2]) > u16::from(p.0[1]) + 40
+        })
         .count();
     assert!(blue >= 25, "{blue} blue pixels");
     // at 64x64 a cube spans at least 5 px on both robots' cameras
@@ -355,7 +359,11 @@ fn cube_pixels_have_the_cube_colour_and_hidden_objects_are_not_drawn() {
         let img = t.renderer().render(&s).unwrap();
         let xs: Vec<u32> = img
             .enumerate_pixels()
-            .filter(|(_, _, p)| p.0[2] > 100 && p.0[2] > p.0[0] + 40 && p.0[2] > p.0[1] + 40)
+            .filter(|(_, _, p)| {
+                p.0[2] > 100
+                    && u16::from(p.0[2]) > u16::from(p.0[0]) + 40
+                    && u16::from(p.0[2]) > u16::from(p.0[1]) + 40
+            })
             .map(|(x, _, _)| x)
             .collect();
         let span = xs.iter().max().unwrap() - xs.iter().min().unwrap() + 1;
@@ -391,7 +399,10 @@ fn cube_pixels_have_the_cube_colour_and_hidden_objects_are_not_drawn() {
     let img = t.renderer().render(&s).unwrap();
     let [u, v] = cam.project_point(&target).unwrap();
     let p = img.get_pixel(u.round() as u32, v.round() as u32).0;
-    assert!(p[0] > p[2] + 40, "the nearer red cube wins: {p:?}");
+    assert!(
+        u16::from(p[0]) > u16::from(p[2]) + 40,
+        "the nearer red cube wins: {p:?}"
+    );
     // the table is lit, the background is darker
     let corner = img.get_pixel(0, 0).0;
     let table = img.get_pixel(32, 60).0;
