@@ -10,7 +10,7 @@ use pelican_models::evaluator::{
     UtilityConfig,
 };
 
-use crate::backend::worker::{BatchBackend, BatchWorker, Work, WorkerConfig};
+use crate::backend::worker::{BatchBackend, BatchWorker, Reservation, Work, WorkerConfig};
 use crate::components::Component;
 use crate::error::EngineError;
 use crate::model_version::ModelVersion;
@@ -344,9 +344,30 @@ impl EvaluatorHandle {
         request: ValidScoreRollouts,
         deadline: Option<Instant>,
     ) -> Result<ScoreReport, EngineError> {
+        let reservation = self.reserve()?;
+        self.score_reserved(reservation, request, deadline).await
+    }
+
+    /// A place in the evaluator queue, or `Overloaded` when it is full: taken before a
+    /// request's videos are decoded, so refused calls cost no decoding and decoded requests
+    /// are bounded by the queue's capacity.
+    pub fn reserve(&self) -> Result<Reservation, EngineError> {
+        self.worker.reserve()
+    }
+
+    /// [`EvaluatorHandle::score`] in a place taken with [`EvaluatorHandle::reserve`].
+    pub async fn score_reserved(
+        &self,
+        reservation: Reservation,
+        request: ValidScoreRollouts,
+        deadline: Option<Instant>,
+    ) -> Result<ScoreReport, EngineError> {
         let lambda = request.overrides.lambda.unwrap_or(self.utility.lambda);
         let tau_succ = request.overrides.tau_succ.unwrap_or(self.utility.tau_succ);
-        let done = self.worker.submit(ScoreWork { request }, deadline).await?;
+        let done = self
+            .worker
+            .submit_reserved(reservation, ScoreWork { request }, deadline)
+            .await?;
         Ok(ScoreReport {
             scores: done.output,
             lambda,

@@ -66,6 +66,15 @@ impl<W: Work> Job<W> {
     }
 }
 
+/// A place in a worker's queue, taken before a request is prepared (e.g. its images decoded),
+/// so that an overloaded server refuses a call before spending memory and CPU on it, and the
+/// memory of prepared requests is bounded by the queue's capacity. Dropping it frees the place.
+#[derive(Debug)]
+pub struct Reservation {
+    permit: tokio::sync::OwnedSemaphorePermit,
+    queue: Arc<Semaphore>,
+}
+
 /// Settings of a worker.
 #[derive(Debug, Clone)]
 pub struct WorkerConfig {
@@ -141,14 +150,8 @@ impl<W: Work> BatchWorker<W> {
         self.config.capacity - self.permits.available_permits()
     }
 
-    /// Queues `work` and waits for its result. Turned away at once with `Overloaded` when the
-    /// queue is full. Dropping the returned future (client cancellation) withdraws the work:
-    /// the backend skips it if it has not started and sees `stop` if it has.
-    pub async fn submit(
-        &self,
-        work: W,
-        deadline: Option<Instant>,
-    ) -> Result<Completed<W::Output>, EngineError> {
+    /// Takes a place in the queue, or `Overloaded` with the retry hint when it is full.
+    pub fn reserve(&self) -> Result<Reservation, EngineError> {
         let permit =
             self.permits
                 .clone()
@@ -158,6 +161,38 @@ impl<W: Work> BatchWorker<W> {
                     limit: self.config.capacity,
                     retry_after_ms: self.config.retry_after.as_millis() as u64,
                 })?;
+        Ok(Reservation {
+            permit,
+            queue: self.permits.clone(),
+        })
+    }
+
+    /// Queues `work` and waits for its result. Turned away at once with `Overloaded` when the
+    /// queue is full. Dropping the returned future (client cancellation) withdraws the work:
+    /// the backend skips it if it has not started and sees `stop` if it has.
+    pub async fn submit(
+        &self,
+        work: W,
+        deadline: Option<Instant>,
+    ) -> Result<Completed<W::Output>, EngineError> {
+        let reservation = self.reserve()?;
+        self.submit_reserved(reservation, work, deadline).await
+    }
+
+    /// [`BatchWorker::submit`] in a place taken earlier with [`BatchWorker::reserve`].
+    pub async fn submit_reserved(
+        &self,
+        reservation: Reservation,
+        work: W,
+        deadline: Option<Instant>,
+    ) -> Result<Completed<W::Output>, EngineError> {
+        let Reservation { permit, queue } = reservation;
+        if !Arc::ptr_eq(&queue, &self.permits) {
+            return Err(EngineError::Internal(format!(
+                "a reservation of another queue was submitted to the {} queue",
+                self.config.name
+            )));
+        }
         let (reply, answer) = oneshot::channel();
         let job = Job {
             work,
@@ -466,6 +501,34 @@ mod tests {
         assert_eq!(a.await.unwrap().unwrap().output, 1);
         assert_eq!(b.await.unwrap().unwrap().output, 4);
         // Capacity is released once answered.
+        assert_eq!(worker.in_flight(), 0);
+    }
+
+    #[tokio::test]
+    async fn reservations_hold_places_until_submitted_or_dropped() {
+        let (worker, _batches, open) = worker(2, 1);
+        let first = worker.reserve().unwrap();
+        let second = worker.reserve().unwrap();
+        assert_eq!(worker.in_flight(), 2);
+        assert!(matches!(
+            worker.reserve(),
+            Err(EngineError::Overloaded { limit: 2, .. })
+        ));
+        drop(second);
+        assert_eq!(worker.in_flight(), 1);
+        let (other, _b, _o) = self::worker(1, 1);
+        let foreign = other.reserve().unwrap();
+        let err = worker
+            .submit_reserved(foreign, Square { value: 9, group: 0 }, None)
+            .await
+            .unwrap_err();
+        assert!(matches!(err, EngineError::Internal(_)), "{err:?}");
+        open.send(()).unwrap();
+        let done = worker
+            .submit_reserved(first, Square { value: 3, group: 0 }, None)
+            .await
+            .unwrap();
+        assert_eq!(done.output, 9);
         assert_eq!(worker.in_flight(), 0);
     }
 

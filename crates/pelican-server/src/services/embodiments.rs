@@ -74,6 +74,15 @@ pub struct ValidRender<'a> {
     format: v1::ImageFormat,
 }
 
+impl ValidRender<'_> {
+    /// Pixels of the video this request renders (rows x width x height).
+    pub fn pixels(&self) -> u64 {
+        self.trajectory.rows().len() as u64
+            * u64::from(self.camera.width())
+            * u64::from(self.camera.height())
+    }
+}
+
 /// `RenderActionVideoRequest` -> a request that renders within the limits (robot, camera,
 /// trajectory, background and the rendered video's size).
 pub fn render_request(
@@ -130,7 +139,8 @@ pub fn render_request(
     })
 }
 
-fn render(
+/// The whole of RenderActionVideo after the registry check: validation, rendering, encoding.
+pub fn render(
     emb: &Embodiments,
     request: v1::RenderActionVideoRequest,
 ) -> Result<v1::RenderActionVideoResponse, EngineError> {

@@ -91,13 +91,16 @@ impl v1::evaluator_server::Evaluator for EvaluatorService {
         let deadline = deadline::of(&request);
         let result = async {
             let handle = self.handle.as_ref().ok_or_else(not_loaded)?;
+            // A place in the queue first: under overload the call is refused before its
+            // videos are decoded, and decoded requests never outnumber the queue's capacity.
+            let reservation = handle.reserve()?;
             let request = request.into_inner();
             // Decoding is CPU work proportional to the request: keep it off the async workers.
             let valid = tokio::task::spawn_blocking(move || score_request(request))
                 .await
                 .map_err(|e| EngineError::Internal(format!("decode task: {e}")))??;
             let decoded = started.elapsed();
-            let report = handle.score(valid, deadline).await?;
+            let report = handle.score_reserved(reservation, valid, deadline).await?;
             Ok::<_, EngineError>(v1::ScoreRolloutsResponse {
                 scores: report.scores.iter().map(convert::scores).collect(),
                 lambda: report.lambda,
