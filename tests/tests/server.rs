@@ -309,7 +309,7 @@ async fn invalid_rank_requests_name_the_field_and_limit() {
 }
 
 #[tokio::test]
-async fn rpcs_without_backend_answer_unavailable_or_unimplemented_naming_the_component() {
+async fn rpcs_without_backend_answer_unavailable_naming_the_component() {
     let server = TestServer::start(ServerConfig::default()).await;
     let channel = server.channel().await;
     let status = v1::selection_client::SelectionClient::new(channel.clone())
@@ -336,11 +336,13 @@ async fn rpcs_without_backend_answer_unavailable_or_unimplemented_naming_the_com
         "{}",
         status.message()
     );
+    // Evaluation runs are built: a request without a suite is refused by name.
     let status = EvaluationClient::new(channel)
         .start_evaluation(v1::StartEvaluationRequest::default())
         .await
         .unwrap_err();
-    assert_eq!(status.code(), Code::Unimplemented);
+    assert_eq!(status.code(), Code::InvalidArgument, "{}", status.message());
+    assert!(status.message().contains("suite"), "{}", status.message());
     server.shutdown().await.unwrap();
 }
 
