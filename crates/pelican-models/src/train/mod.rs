@@ -10,9 +10,9 @@
 
 pub mod checkpoint;
 pub mod data;
+pub mod ema;
 #[cfg(feature = "evaluator")]
 pub mod evaluator;
-pub mod ema;
 pub mod optim;
 pub mod trainer;
 
