@@ -145,9 +145,9 @@ pub fn gemm(a: &Tensor, b: &Tensor) -> candle_core::Result<Tensor> {
     a.matmul(b)
 }
 
-/// RMSNorm as transformers' `Qwen3VLTextRMSNorm`: accumulated in f32, `x / sqrt(mean(x^2) + eps)
-/// * weight`, run by candle's fused (row-parallel) kernel, or by the composite [`rms_norm`] when
-/// gradients are tracked.
+/// RMSNorm as transformers' `Qwen3VLTextRMSNorm`: accumulated in f32,
+/// `x / sqrt(mean(x^2) + eps) * weight`, run by candle's fused (row-parallel) kernel, or by the
+/// composite [`rms_norm`] when gradients are tracked.
 #[derive(Debug, Clone)]
 pub struct RmsNorm {
     weight: Tensor,
