@@ -63,13 +63,18 @@ fn flags(text: &str) -> Result<Vec<OsString>, String> {
                 toml::Value::Float(x) => out.extend([flag.clone().into(), x.to_string().into()]),
                 toml::Value::Boolean(true) => out.push(flag.clone().into()),
                 toml::Value::Boolean(false) => {}
-                other => return Err(format!("`{key}`: unsupported value {other}")),
+                other @ (toml::Value::Datetime(_)
+                | toml::Value::Array(_)
+                | toml::Value::Table(_)) => {
+                    return Err(format!("`{key}`: unsupported value {other}"));
+                }
             }
             Ok(())
         };
-        match &value {
-            toml::Value::Array(items) => items.iter().try_for_each(&mut push)?,
-            other => push(other)?,
+        if let toml::Value::Array(items) = &value {
+            items.iter().try_for_each(&mut push)?;
+        } else {
+            push(&value)?;
         }
     }
     Ok(out)

@@ -98,8 +98,8 @@ pub fn policy_table(
             mean_q: of.iter().map(|o| o.imagined.q).sum::<f64>() / n.max(1) as f64,
         });
     }
-    let m = eval.ranking.metrics.clone().unwrap_or_default();
-    let ci = m.intervals.clone().unwrap_or_default();
+    let m = eval.ranking.metrics.unwrap_or_default();
+    let ci = m.intervals.unwrap_or_default();
     let defined = |v: f64| v.is_finite().then_some(v);
     Ok(PolicyTable {
         rows,
@@ -200,7 +200,7 @@ fn paired_gain_ci(a: &[bool], b: &[bool], seed: u64) -> (f64, f64) {
     if n == 0 {
         return (0.0, 0.0);
     }
-    let mut state = seed ^ 0x5DEE_CE66_D;
+    let mut state = seed ^ 0x0005_DEEC_E66D;
     let mut next = || {
         state = state.wrapping_add(0x9E37_79B9_7F4A_7C15);
         let mut z = state;
@@ -223,6 +223,9 @@ fn paired_gain_ci(a: &[bool], b: &[bool], seed: u64) -> (f64, f64) {
     (100.0 * means[49], 100.0 * means[1949])
 }
 
+/// How a method picks a candidate from a state's pool.
+type Chooser = dyn Fn(&SelectionState) -> usize;
+
 pub fn selection_tables(
     states: &[SelectionState],
     pool: usize,
@@ -230,7 +233,7 @@ pub fn selection_tables(
 ) -> Result<(Vec<SelectionRow>, Vec<ScalingRow>), CliError> {
     let oracle_choice =
         |s: &SelectionState| s.candidate_success.iter().position(|&x| x).unwrap_or(0);
-    let methods: [(&str, &dyn Fn(&SelectionState) -> usize); 5] = [
+    let methods: [(&str, &Chooser); 5] = [
         ("single sample", &|_| 0),
         ("random of M", &|s| s.random_choice),
         ("VLM-direct (no rollout)", &|s| s.vlm_direct_choice),
