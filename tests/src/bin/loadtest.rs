@@ -350,16 +350,18 @@ async fn connect(server: &TestServer, n: usize) -> Result<Vec<Channel>, String> 
 /// Waits for every task, or until `until`; unfinished tasks are aborted and counted.
 async fn collect(mut tasks: JoinSet<Outcome>, until: Instant) -> (Vec<Outcome>, usize) {
     let mut done = Vec::new();
+    // A call task that panicked got no answer either.
+    let mut panicked = 0;
     loop {
         let left = until.saturating_duration_since(Instant::now());
         match tokio::time::timeout(left, tasks.join_next()).await {
             Ok(Some(Ok(outcome))) => done.push(outcome),
-            Ok(Some(Err(_))) => {} // a panicked call task: counted as unfinished below
-            Ok(None) => return (done, 0),
+            Ok(Some(Err(_))) => panicked += 1,
+            Ok(None) => return (done, panicked),
             Err(_) => break,
         }
     }
-    let unfinished = tasks.len();
+    let unfinished = tasks.len() + panicked;
     tasks.abort_all();
     (done, unfinished)
 }
