@@ -196,9 +196,18 @@ fn evaluation_runs(suites: &Path) -> Vec<Vec<u8>> {
         .encode_to_vec(),
     ));
     let id = "run-0123456789abcdef".to_string();
-    seeds.push(tagged(1, v1::GetEvaluationRequest { run_id: id.clone() }.encode_to_vec()));
-    seeds.push(tagged(2, v1::WatchEvaluationRequest { run_id: id.clone() }.encode_to_vec()));
-    seeds.push(tagged(3, v1::CancelEvaluationRequest { run_id: id }.encode_to_vec()));
+    seeds.push(tagged(
+        1,
+        v1::GetEvaluationRequest { run_id: id.clone() }.encode_to_vec(),
+    ));
+    seeds.push(tagged(
+        2,
+        v1::WatchEvaluationRequest { run_id: id.clone() }.encode_to_vec(),
+    ));
+    seeds.push(tagged(
+        3,
+        v1::CancelEvaluationRequest { run_id: id }.encode_to_vec(),
+    ));
     seeds
 }
 
@@ -206,7 +215,12 @@ fn urdf(robots: &Path) -> Vec<Vec<u8>> {
     let mut files: Vec<PathBuf> = std::fs::read_dir(robots)
         .expect("the robot registry folder is readable")
         .flatten()
-        .flat_map(|entry| std::fs::read_dir(entry.path()).into_iter().flatten().flatten())
+        .flat_map(|entry| {
+            std::fs::read_dir(entry.path())
+                .into_iter()
+                .flatten()
+                .flatten()
+        })
         .map(|entry| entry.path())
         .filter(|p| p.extension().is_some_and(|e| e == "urdf"))
         .collect();
@@ -226,23 +240,33 @@ fn validation(emb: &Embodiments, target: &str, seed: &[u8]) -> Result<(), String
     match target {
         "select_action" => {
             let r = v1::SelectActionRequest::decode(seed).map_err(decode_err)?;
-            services::selection::select_request(emb, r).map(drop).map_err(|e| e.to_string())
+            services::selection::select_request(emb, r)
+                .map(drop)
+                .map_err(|e| e.to_string())
         }
         "generate_rollouts" => {
             let r = v1::GenerateRolloutsRequest::decode(seed).map_err(decode_err)?;
-            services::rollouts::rollouts_request(emb, r).map(drop).map_err(|e| e.to_string())
+            services::rollouts::rollouts_request(emb, r)
+                .map(drop)
+                .map_err(|e| e.to_string())
         }
         "score_rollouts" => {
             let r = v1::ScoreRolloutsRequest::decode(seed).map_err(decode_err)?;
-            services::evaluator::score_request(r).map(drop).map_err(|e| e.to_string())
+            services::evaluator::score_request(r)
+                .map(drop)
+                .map_err(|e| e.to_string())
         }
         "rank_policies" => {
             let r = v1::RankPoliciesRequest::decode(seed).map_err(decode_err)?;
-            convert::rank_request(r).map(drop).map_err(|e| e.to_string())
+            convert::rank_request(r)
+                .map(drop)
+                .map_err(|e| e.to_string())
         }
         "render_action_video" => {
             let r = v1::RenderActionVideoRequest::decode(seed).map_err(decode_err)?;
-            services::embodiments::render_request(emb, r).map(drop).map_err(|e| e.to_string())
+            services::embodiments::render_request(emb, r)
+                .map(drop)
+                .map_err(|e| e.to_string())
         }
         _ => Ok(()),
     }
