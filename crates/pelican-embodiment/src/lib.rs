@@ -55,5 +55,5 @@ pub use layout::{Side, UNIFIED_DIM, UnifiedMapping, UnifiedRow};
 pub use raster::Canvas;
 pub use registry::{Registry, Robot, RobotDescription};
 pub use render::{ActionRows, RenderStyle, SkeletonRenderer, render_action_video, render_overlay};
-pub use urdf_model::{Clamp, KinematicModel};
+pub use urdf_model::{Clamp, KinematicModel, MAX_URDF_BYTES, MAX_URDF_LINKS};
 pub use video_io::{RenderOutput, render_to_dir, write_gif, write_png};

@@ -13,6 +13,14 @@ use nalgebra::{Isometry3, Translation3, Unit, UnitQuaternion, Vector3};
 
 use crate::error::{EmbodimentError, Result};
 
+/// Largest URDF text parsed, in bytes. The robots of the registry are 5-11 kB; the limit keeps a
+/// hostile or broken file from making the XML parser allocate without bound.
+pub const MAX_URDF_BYTES: usize = 1 << 20;
+
+/// Most links (and so joints) of one URDF: far above any arm or bimanual rig, and a bound on
+/// the work of forward kinematics and of rendering a frame.
+pub const MAX_URDF_LINKS: usize = 1024;
+
 /// Kind of a supported URDF joint.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
 #[serde(rename_all = "snake_case")]
@@ -79,9 +87,15 @@ pub struct KinematicModel {
 }
 
 impl KinematicModel {
-    /// Reads a URDF file.
+    /// Reads a URDF file (at most [`MAX_URDF_BYTES`]; a larger file is refused before it is
+    /// read).
     pub fn from_urdf_file(path: &Path) -> Result<Self> {
-        let text = std::fs::read_to_string(path).map_err(crate::error::io_error(path))?;
+        use std::io::Read;
+        let file = std::fs::File::open(path).map_err(crate::error::io_error(path))?;
+        let mut text = String::new();
+        file.take(MAX_URDF_BYTES as u64 + 1)
+            .read_to_string(&mut text)
+            .map_err(crate::error::io_error(path))?;
         Self::parse(&text, &path.display().to_string())
     }
 
@@ -91,6 +105,15 @@ impl KinematicModel {
     }
 
     fn parse(text: &str, origin: &str) -> Result<Self> {
+        if text.len() > MAX_URDF_BYTES {
+            return Err(EmbodimentError::UrdfParse {
+                origin: origin.to_string(),
+                message: format!(
+                    "{} bytes is larger than the limit of {MAX_URDF_BYTES} bytes",
+                    text.len()
+                ),
+            });
+        }
         let robot = urdf_rs::read_from_string(text).map_err(|e| EmbodimentError::UrdfParse {
             origin: origin.to_string(),
             message: e.to_string(),
@@ -104,6 +127,13 @@ impl KinematicModel {
             robot: robot.name.clone(),
             message,
         };
+        if robot.links.len() > MAX_URDF_LINKS || robot.joints.len() > MAX_URDF_LINKS {
+            return Err(structure(format!(
+                "{} links and {} joints: at most {MAX_URDF_LINKS} of each",
+                robot.links.len(),
+                robot.joints.len()
+            )));
+        }
         let mut links = Vec::with_capacity(robot.links.len());
         let mut link_index = HashMap::new();
         for link in &robot.links {
@@ -436,4 +466,55 @@ pub(crate) fn check_value(
         }
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn chain(links: usize) -> String {
+        let mut text = String::from("<robot name=\"chain\">");
+        for i in 0..links {
+            text.push_str(&format!("<link name=\"l{i}\"/>"));
+        }
+        for i in 1..links {
+            text.push_str(&format!(
+                "<joint name=\"j{i}\" type=\"fixed\"><parent link=\"l{}\"/><child link=\"l{i}\"/></joint>",
+                i - 1
+            ));
+        }
+        text.push_str("</robot>");
+        text
+    }
+
+    #[test]
+    fn text_over_the_byte_limit_is_refused_before_parsing() {
+        let mut text = chain(2);
+        text.push_str(&" ".repeat(MAX_URDF_BYTES));
+        let err = KinematicModel::from_urdf_str(&text).unwrap_err().to_string();
+        assert!(err.contains(&format!("limit of {MAX_URDF_BYTES} bytes")), "{err}");
+        // The same text within the limit parses.
+        let ok = KinematicModel::from_urdf_str(&chain(2)).unwrap();
+        assert_eq!(ok.dof(), 0);
+    }
+
+    #[test]
+    fn files_over_the_byte_limit_are_refused() {
+        let dir = std::env::temp_dir().join(format!("pelican-urdf-limit-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("big.urdf");
+        std::fs::write(&path, chain(2) + &" ".repeat(MAX_URDF_BYTES)).unwrap();
+        let err = KinematicModel::from_urdf_file(&path).unwrap_err().to_string();
+        std::fs::remove_dir_all(&dir).unwrap();
+        assert!(err.contains("larger than the limit"), "{err}");
+    }
+
+    #[test]
+    fn more_links_than_the_limit_are_refused() {
+        assert!(KinematicModel::from_urdf_str(&chain(MAX_URDF_LINKS)).is_ok());
+        let err = KinematicModel::from_urdf_str(&chain(MAX_URDF_LINKS + 1))
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains(&format!("at most {MAX_URDF_LINKS}")), "{err}");
+    }
 }
