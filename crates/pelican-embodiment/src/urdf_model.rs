@@ -491,8 +491,13 @@ mod tests {
     fn text_over_the_byte_limit_is_refused_before_parsing() {
         let mut text = chain(2);
         text.push_str(&" ".repeat(MAX_URDF_BYTES));
-        let err = KinematicModel::from_urdf_str(&text).unwrap_err().to_string();
-        assert!(err.contains(&format!("limit of {MAX_URDF_BYTES} bytes")), "{err}");
+        let err = KinematicModel::from_urdf_str(&text)
+            .unwrap_err()
+            .to_string();
+        assert!(
+            err.contains(&format!("limit of {MAX_URDF_BYTES} bytes")),
+            "{err}"
+        );
         // The same text within the limit parses.
         let ok = KinematicModel::from_urdf_str(&chain(2)).unwrap();
         assert_eq!(ok.dof(), 0);
@@ -504,7 +509,9 @@ mod tests {
         std::fs::create_dir_all(&dir).unwrap();
         let path = dir.join("big.urdf");
         std::fs::write(&path, chain(2) + &" ".repeat(MAX_URDF_BYTES)).unwrap();
-        let err = KinematicModel::from_urdf_file(&path).unwrap_err().to_string();
+        let err = KinematicModel::from_urdf_file(&path)
+            .unwrap_err()
+            .to_string();
         std::fs::remove_dir_all(&dir).unwrap();
         assert!(err.contains("larger than the limit"), "{err}");
     }
