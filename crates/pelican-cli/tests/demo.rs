@@ -61,21 +61,31 @@ fn demo_writes_the_three_tables_from_measurements() {
         }
     }
     assert_eq!(report["policy_records"].as_array().unwrap().len(), 10);
+    // Agreement with the simulator for world model + evaluator and for the evaluator alone.
+    let policy = &report["policy_evaluation"];
+    for agreement in [policy, &policy["evaluator_on_simulator_video"]] {
+        for key in ["pearson", "spearman", "kendall", "mmrv", "mae_pp"] {
+            assert!(agreement[key].is_object(), "{key} missing: {agreement}");
+        }
+        let mmrv = &agreement["mmrv"]["value"];
+        assert!(mmrv.is_null() || (0.0..=1.0).contains(&mmrv.as_f64().unwrap()));
+    }
     let methods: Vec<&str> = report["action_selection"]
         .as_array()
         .unwrap()
         .iter()
         .map(|r| r["method"].as_str().unwrap())
         .collect();
-    assert_eq!(methods.len(), 5);
-    assert!(methods[0].starts_with("single") && methods[4].starts_with("oracle"));
+    assert_eq!(methods.len(), 6);
+    assert!(methods[0].starts_with("single") && methods[5].starts_with("oracle"));
+    assert!(methods[4].starts_with("evaluator on simulator video"));
     // The oracle is never below any other method on the same pools.
     let success = |i: usize| {
         report["action_selection"][i]["success"]["value"]
             .as_f64()
             .unwrap()
     };
-    assert!((0..4).all(|i| success(i) <= success(4)));
+    assert!((0..5).all(|i| success(i) <= success(5)));
     let scaling: Vec<u64> = report["test_time_scaling"]
         .as_array()
         .unwrap()

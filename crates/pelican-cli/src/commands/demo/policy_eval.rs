@@ -52,7 +52,11 @@ pub struct Strip {
 
 pub struct PolicyEvaluation {
     pub outcomes: Vec<ConditionOutcome>,
+    /// Ranking of the success decisions on imagined (world-model) videos.
     pub ranking: v1::RankPoliciesResponse,
+    /// Ranking of the evaluator's decisions on the simulator's own videos: the evaluator's
+    /// share of the error, without the world model's.
+    pub ranking_on_simulator_video: v1::RankPoliciesResponse,
     pub fidelity: Fidelity,
     pub strips: Vec<Strip>,
     pub seconds: f64,
@@ -261,10 +265,16 @@ pub async fn run(
         }
         bar.inc(1);
     }
-    let ranking = rank(clients, &policies, &outcomes, conditions, seed).await?;
+    let ranking = rank(clients, &policies, &outcomes, conditions, seed, |o| {
+        &o.imagined
+    })
+    .await?;
+    let ranking_on_simulator_video =
+        rank(clients, &policies, &outcomes, conditions, seed, |o| &o.real).await?;
     Ok(PolicyEvaluation {
         outcomes,
         ranking,
+        ranking_on_simulator_video,
         fidelity: fidelity.finish(),
         strips,
         seconds: started.elapsed().as_secs_f64(),
@@ -272,13 +282,15 @@ pub async fn run(
 }
 
 /// Ranking statistics through the service's own RankPolicies (with paired-bootstrap CIs over
-/// conditions): estimated = success decisions on imagined videos, reference = the simulator.
+/// conditions): estimated = the success decisions `scores` picks (on imagined or simulator
+/// videos), reference = the simulator.
 async fn rank(
     clients: &mut Clients,
     policies: &[String],
     outcomes: &[ConditionOutcome],
     conditions: usize,
     seed: u64,
+    scores: fn(&ConditionOutcome) -> &ScoreRow,
 ) -> Result<v1::RankPoliciesResponse, CliError> {
     let per_policy = |k: usize| outcomes.iter().filter(move |o| o.policy == k);
     let request = v1::RankPoliciesRequest {
@@ -287,7 +299,7 @@ async fn rank(
             .enumerate()
             .map(|(k, name)| {
                 let estimated: Vec<f64> = per_policy(k)
-                    .map(|o| f64::from(u8::from(o.imagined.success)))
+                    .map(|o| f64::from(u8::from(scores(o).success)))
                     .collect();
                 let reference: Vec<f64> = per_policy(k)
                     .map(|o| f64::from(u8::from(o.true_success)))

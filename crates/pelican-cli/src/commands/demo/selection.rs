@@ -1,5 +1,6 @@
 //! Best-of-N action selection on the reference world (report Sec. 4.7): the action-selection
-//! table (single sample, random of M, VLM-direct, pelican, oracle) and the test-time-scaling
+//! table (single sample, random of M, VLM-direct, pelican, the evaluator on the simulator's
+//! videos of the candidates, oracle) and the test-time-scaling
 //! table (success and seconds per decision against M).
 //!
 //! For every test state the stochastic candidate sampler draws M chunks; the oracle executes
@@ -24,6 +25,9 @@ pub struct SelectionState {
     pub pelican_choice: usize,
     pub pelican_scores: Vec<ScoreRow>,
     pub vlm_direct_choice: usize,
+    /// Argmax utility of the evaluator on the simulator's own videos of the candidates: the
+    /// ceiling pelican would reach with a perfect world model.
+    pub simulator_video_choice: usize,
     pub random_choice: usize,
     /// Seconds for the SelectAction call, client side.
     pub pelican_seconds: f64,
@@ -90,13 +94,18 @@ async fn vlm_direct(
         })
         .collect::<Result<Vec<_>, CliError>>()?;
     let scores = super::policy_eval::score(clients, world, videos).await?;
+    Ok(argmax_u(&scores))
+}
+
+/// Index of the highest utility (the first on ties).
+fn argmax_u(scores: &[v1::Scores]) -> usize {
     let mut best = (0, f64::NEG_INFINITY);
     for (i, s) in scores.iter().enumerate() {
         if s.u > best.1 {
             best = (i, s.u);
         }
     }
-    Ok(best.0)
+    best.0
 }
 
 /// A reproducible uniform index in 0..m for state `state` (SplitMix64 of the seed).
@@ -122,10 +131,17 @@ pub async fn run(
     for s in 0..states {
         let condition = world.selection_condition(s)?;
         let candidates = world.sample_candidates(&condition, pool)?;
-        let candidate_success = candidates
+        let executed = candidates
             .iter()
-            .map(|c| world.execute(&condition, c).map(|o| o.success))
+            .map(|c| world.execute(&condition, c))
             .collect::<Result<Vec<_>, _>>()?;
+        let candidate_success: Vec<bool> = executed.iter().map(|o| o.success).collect();
+        let simulator_videos = executed
+            .iter()
+            .map(|o| wire::video(o.frames.iter().map(wire::image).collect(), world.fps()))
+            .collect();
+        let simulator_video_choice =
+            argmax_u(&super::policy_eval::score(clients, world, simulator_videos).await?);
         let request_seed = seed ^ condition.seed;
         let (pelican_choice, pelican_scores, pelican_seconds, versions) =
             select(clients, world, &condition.frame, &candidates, request_seed).await?;
@@ -164,6 +180,7 @@ pub async fn run(
             pelican_choice,
             pelican_scores,
             vlm_direct_choice,
+            simulator_video_choice,
             random_choice: random_index(seed, s, pool),
             pelican_seconds,
             scaling: points,

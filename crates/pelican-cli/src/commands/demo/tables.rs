@@ -53,15 +53,40 @@ pub struct Metric {
     pub ci: Option<(f64, f64)>,
 }
 
+/// Agreement of one set of estimates with the simulator's success rates.
 #[derive(Debug, Clone, Serialize)]
-pub struct PolicyTable {
-    pub rows: Vec<PolicyRow>,
-    pub conditions: usize,
+pub struct Agreement {
     pub pearson: Metric,
     pub spearman: Metric,
     pub kendall: Metric,
     pub mmrv: Metric,
     pub mae_pp: Metric,
+}
+
+impl Agreement {
+    fn of(ranking: &v1::RankPoliciesResponse) -> Self {
+        let m = ranking.metrics.unwrap_or_default();
+        let ci = m.intervals.unwrap_or_default();
+        let defined = |v: f64| v.is_finite().then_some(v);
+        Self {
+            pearson: metric(m.pearson.as_ref(), None, ci.pearson.as_ref()),
+            spearman: metric(m.spearman.as_ref(), None, ci.spearman.as_ref()),
+            kendall: metric(m.kendall.as_ref(), None, ci.kendall.as_ref()),
+            mmrv: metric(None, defined(m.mmrv), ci.mmrv.as_ref()),
+            mae_pp: metric(None, defined(m.mae_pp), ci.mae_pp.as_ref()),
+        }
+    }
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct PolicyTable {
+    pub rows: Vec<PolicyRow>,
+    pub conditions: usize,
+    /// World model + evaluator (the product's estimate).
+    #[serde(flatten)]
+    pub estimated: Agreement,
+    /// The evaluator alone, on the simulator's videos.
+    pub evaluator_on_simulator_video: Agreement,
     pub seconds: f64,
 }
 
@@ -98,17 +123,11 @@ pub fn policy_table(
             mean_q: of.iter().map(|o| o.imagined.q).sum::<f64>() / n.max(1) as f64,
         });
     }
-    let m = eval.ranking.metrics.unwrap_or_default();
-    let ci = m.intervals.unwrap_or_default();
-    let defined = |v: f64| v.is_finite().then_some(v);
     Ok(PolicyTable {
         rows,
         conditions,
-        pearson: metric(m.pearson.as_ref(), None, ci.pearson.as_ref()),
-        spearman: metric(m.spearman.as_ref(), None, ci.spearman.as_ref()),
-        kendall: metric(m.kendall.as_ref(), None, ci.kendall.as_ref()),
-        mmrv: metric(None, defined(m.mmrv), ci.mmrv.as_ref()),
-        mae_pp: metric(None, defined(m.mae_pp), ci.mae_pp.as_ref()),
+        estimated: Agreement::of(&eval.ranking),
+        evaluator_on_simulator_video: Agreement::of(&eval.ranking_on_simulator_video),
         seconds: eval.seconds,
     })
 }
@@ -233,11 +252,14 @@ pub fn selection_tables(
 ) -> Result<(Vec<SelectionRow>, Vec<ScalingRow>), CliError> {
     let oracle_choice =
         |s: &SelectionState| s.candidate_success.iter().position(|&x| x).unwrap_or(0);
-    let methods: [(&str, &Chooser); 5] = [
+    let methods: [(&str, &Chooser); 6] = [
         ("single sample", &|_| 0),
         ("random of M", &|s| s.random_choice),
         ("VLM-direct (no rollout)", &|s| s.vlm_direct_choice),
         ("pelican (world model + evaluator)", &|s| s.pelican_choice),
+        ("evaluator on simulator video (no world model)", &|s| {
+            s.simulator_video_choice
+        }),
         ("oracle best of M", &oracle_choice),
     ];
     let single: Vec<bool> = states.iter().map(|s| s.candidate_success[0]).collect();
@@ -354,17 +376,29 @@ pub fn document(title: &str, intro: &str, t: &Tables<'_>) -> Report {
             format!("{:.3}", r.mean_q),
         ]);
     }
-    let mut agreement = Table::new(["metric", "value", "p-value", "95 % CI"]).with_caption(
+    let mut agreement = Table::new([
+        "metric",
+        "world model + evaluator",
+        "p-value",
+        "95 % CI",
+        "evaluator on simulator video",
+        "p-value",
+        "95 % CI",
+    ])
+    .with_caption(
         "Ranking agreement of the estimates with the simulator (paired bootstrap over \
          conditions, 1,000 resamples)",
     );
-    for row in [
-        metric_row("Pearson r", &t.policy.pearson, 3),
-        metric_row("Spearman rho", &t.policy.spearman, 3),
-        metric_row("Kendall tau-b", &t.policy.kendall, 3),
-        metric_row("MMRV", &t.policy.mmrv, 3),
-        metric_row("MAE (pp)", &t.policy.mae_pp, 1),
+    let (e, r) = (&t.policy.estimated, &t.policy.evaluator_on_simulator_video);
+    for (name, a, b, digits) in [
+        ("Pearson r", &e.pearson, &r.pearson, 3),
+        ("Spearman rho", &e.spearman, &r.spearman, 3),
+        ("Kendall tau-b", &e.kendall, &r.kendall, 3),
+        ("MMRV", &e.mmrv, &r.mmrv, 3),
+        ("MAE (pp)", &e.mae_pp, &r.mae_pp, 1),
     ] {
+        let mut row = metric_row(name, a, digits);
+        row.extend(metric_row(name, b, digits).into_iter().skip(1));
         agreement.push_row(row);
     }
     let scatter = Figure::Scatter(ScatterPlot {

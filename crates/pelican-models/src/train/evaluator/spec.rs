@@ -63,6 +63,11 @@ pub struct ModelSpec {
     /// 64 x 64 frame).
     pub num_position_embeddings: usize,
     /// Standard deviation of the normal initialisation (transformers' `initializer_range`).
+    /// 0.1, not the 0.02 of Qwen's configs: 0.02 is sized for widths of 1000 and more; at
+    /// widths 64-128 it leaves the outputs nearly independent of the video. Measured on
+    /// reference-world pick_place clips: from 0.02 every run (64 or 2,400 episodes, 200-500
+    /// steps) stayed at the label prior; from 0.1 (about 1 / sqrt(width)) 600 steps on 2,400
+    /// episodes reached validation AUROC 0.993 (`models/demo/logs/evaluator_full.log`).
     pub initializer_range: f64,
     /// Side every video frame is resized to (the video processor's pixel budget is 16 frames
     /// of `frame_side`^2 pixels; a multiple of 32 keeps square frames exact).
@@ -85,7 +90,7 @@ impl Default for ModelSpec {
             vision_intermediate_size: 256,
             deepstack_visual_indexes: vec![0, 1],
             num_position_embeddings: 16,
-            initializer_range: 0.02,
+            initializer_range: 0.1,
             frame_side: 64,
         }
     }
@@ -108,7 +113,7 @@ impl ModelSpec {
             vision_intermediate_size: 64,
             deepstack_visual_indexes: vec![0],
             num_position_embeddings: 16,
-            initializer_range: 0.02,
+            initializer_range: 0.1,
             frame_side: 64,
         }
     }

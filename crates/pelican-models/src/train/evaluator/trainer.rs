@@ -79,7 +79,11 @@ pub struct EvaluatorTrainConfig {
     pub batch_size: usize,
     pub seed: u64,
     pub optimizer: ScheduleConfig,
-    /// Fraction of training clips replaced by a corrupted (valid = 0) version.
+    /// Fraction of training clips replaced by a corrupted (valid = 0) version. Measured on the
+    /// reference world: at 0.25 a from-scratch run on 2,400 episodes stayed at the success
+    /// prior for 500 steps, at 0 the same run learnt (AUROC 0.993 at 600 steps); the demo
+    /// recipe therefore trains stage full without corruptions (its validity head then only
+    /// sees valid clips).
     pub invalid_rate: f64,
     /// Without validation datasets: every `round(1 / val_fraction)`-th episode of each
     /// training set is held out (sets of 5 episodes or more).
@@ -90,9 +94,10 @@ pub struct EvaluatorTrainConfig {
     pub lora_rank: usize,
     pub lora_alpha: f64,
     /// Weight of the auxiliary video loss at step 1, decaying linearly to 0 at the last step:
-    /// the heads are also applied to the mean final state of each clip's video tokens. It
-    /// gives the vision tower a direct gradient from the labels (through the last token alone
-    /// it arrives only once that token has learnt to attend to the video, which from scratch
+    /// the heads are also applied to the mean final state of the video tokens of each clip's
+    /// last temporal patch (the end state decides success and progress). It gives the vision
+    /// tower a direct gradient from the labels (through the last prompt token alone it arrives
+    /// only once that token has learnt to attend to the right video tokens, which from scratch
     /// takes far longer than a CPU run lasts). Training-only: serving reads the last token.
     pub aux_video_weight: f64,
     /// Size of the from-scratch model (stage `full`).
@@ -702,8 +707,8 @@ impl EvaluatorTrainer {
     }
 
     /// Last-token final states (B, D) by the training forward and, with `pooled`, the mean
-    /// final state of each clip's video tokens (B, D). The last-token rows are the values
-    /// [`batch_last_hidden`] picks from the same forward.
+    /// final state of the video tokens of each clip's last temporal patch (B, D). The
+    /// last-token rows are the values [`batch_last_hidden`] picks from the same forward.
     fn states(
         &self,
         prompts: &[ProcessedPrompt],
@@ -725,13 +730,20 @@ impl EvaluatorTrainer {
             return Ok((last, None));
         }
         let video = self.model_cfg.video_token_id;
+        let start = self.model_cfg.vision_start_token_id;
         let mut w = vec![0f32; b * b * s];
         for (i, p) in prompts.iter().enumerate() {
+            // The video tokens of the last temporal patch: after the last vision_start.
+            let from = p
+                .input_ids
+                .iter()
+                .rposition(|&t| t == start)
+                .map_or(offset, |k| k.max(offset));
             let pos: Vec<usize> = p
                 .input_ids
                 .iter()
                 .enumerate()
-                .skip(offset)
+                .skip(from)
                 .filter(|(_, t)| **t == video)
                 .map(|(j, _)| j - offset)
                 .collect();
