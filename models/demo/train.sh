@@ -31,9 +31,11 @@ for stage in "$DATA"/world_model/*_*/; do
   [ -f "$stage/loss.jsonl" ] && cp "$stage/loss.jsonl" "$LOGS/world_model_$(basename "$stage").loss.jsonl"
 done
 
-# 3. Evaluator: a Qwen3-VL-architecture model trained from scratch on simulator videos.
+# 3. Evaluator: a Qwen3-VL-architecture model trained from scratch on simulator videos
+#    (without corrupted clips: see evaluator_full_train.json and models/demo/README.md).
 $BIN train evaluator --stage full --data "$DATA/train" --val-data "$DATA/validation" \
-  --out $OUT/evaluator --steps 300 --seed 0 2>&1 | tee "$LOGS/evaluator_full.log"
+  --out $OUT/evaluator --steps 600 --seed 0 --config $OUT/evaluator_full_train.json \
+  2>&1 | tee "$LOGS/evaluator_full.log"
 
 # 4. World-model videos of the episodes' own actions, labelled by the simulator, and the LoRA
 #    adapter fine-tuned on them (report Sec. 4.1).
