@@ -129,6 +129,39 @@ fn stage_defaults(stage: EvaluatorStage) -> (u64, f64) {
     }
 }
 
+/// The stage's defaults ([`stage_defaults`]) with the fields a `--config` file gives laid over
+/// them (objects merged key by key), so a file naming only `invalid_rate` keeps the stage's
+/// step count and learning rate.
+fn evaluator_settings(
+    stage: EvaluatorStage,
+    file: Option<&str>,
+) -> Result<EvaluatorTrainConfig, String> {
+    fn overlay(target: &mut serde_json::Value, over: serde_json::Value) {
+        match (target, over) {
+            (serde_json::Value::Object(t), serde_json::Value::Object(o)) => {
+                for (key, v) in o {
+                    overlay(t.entry(key).or_insert(serde_json::Value::Null), v);
+                }
+            }
+            (t, o) => *t = o,
+        }
+    }
+    let (steps, lr) = stage_defaults(stage);
+    let mut base = EvaluatorTrainConfig {
+        steps,
+        ..EvaluatorTrainConfig::default()
+    };
+    base.optimizer.lr = lr;
+    let mut value = serde_json::to_value(&base).map_err(|e| e.to_string())?;
+    if let Some(text) = file {
+        overlay(
+            &mut value,
+            serde_json::from_str(text).map_err(|e| e.to_string())?,
+        );
+    }
+    serde_json::from_value(value).map_err(|e| e.to_string())
+}
+
 fn evaluator(args: TrainEvaluatorArgs) -> Result<(), CliError> {
     let stage = match args.stage {
         EvaluatorStageArg::Full => EvaluatorStage::Full,
@@ -140,20 +173,12 @@ fn evaluator(args: TrainEvaluatorArgs) -> Result<(), CliError> {
                 path: path.clone(),
                 source,
             })?;
-            serde_json::from_str::<EvaluatorTrainConfig>(&text).map_err(|e| CliError::Input {
+            evaluator_settings(stage, Some(&text)).map_err(|e| CliError::Input {
                 path: path.clone(),
                 reason: format!("expected evaluator training settings: {e}"),
             })?
         }
-        None => {
-            let (steps, lr) = stage_defaults(stage);
-            let mut c = EvaluatorTrainConfig {
-                steps,
-                ..EvaluatorTrainConfig::default()
-            };
-            c.optimizer.lr = lr;
-            c
-        }
+        None => evaluator_settings(stage, None).map_err(CliError::Model)?,
     };
     cfg.stage = stage;
     cfg.seed = args.seed;
@@ -266,4 +291,38 @@ fn validation_metrics(v: &ValidationReport) -> Result<serde_json::Value, CliErro
         "progress_mae_levels": v.progress_mae_levels,
         "validity": validity,
     }))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_config_file_overrides_only_the_fields_it_names() {
+        let lora =
+            evaluator_settings(EvaluatorStage::Lora, Some(r#"{"invalid_rate": 0.0}"#)).unwrap();
+        assert_eq!((lora.steps, lora.optimizer.lr), (300, 2e-3));
+        assert_eq!(lora.invalid_rate, 0.0);
+        let full = evaluator_settings(
+            EvaluatorStage::Full,
+            Some(r#"{"steps": 40, "model": {"initializer_range": 0.05}}"#),
+        )
+        .unwrap();
+        assert_eq!((full.steps, full.optimizer.lr), (40, 1e-3));
+        assert_eq!(full.model.initializer_range, 0.05);
+        // Fields of the nested model spec the file does not name keep their defaults.
+        assert_eq!(
+            full.model.frame_side,
+            EvaluatorTrainConfig::default().model.frame_side
+        );
+        assert_eq!(
+            full.invalid_rate,
+            EvaluatorTrainConfig::default().invalid_rate
+        );
+        let plain = evaluator_settings(EvaluatorStage::Full, None).unwrap();
+        assert_eq!((plain.steps, plain.optimizer.lr), (500, 1e-3));
+        let err =
+            evaluator_settings(EvaluatorStage::Full, Some(r#"{"steps": "many"}"#)).unwrap_err();
+        assert!(err.contains("invalid type"), "{err}");
+    }
 }
