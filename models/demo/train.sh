@@ -28,7 +28,7 @@ mkdir -p $OUT/world_model
 cp "$LAST"/{config.json,model.safetensors,buffers.safetensors,tasks.json} $OUT/world_model/
 rm -rf $OUT/world_model/tokenizer && cp -r "$LAST/tokenizer" $OUT/world_model/tokenizer
 for stage in "$DATA"/world_model/*_*/; do
-  [ -f "$stage/loss.jsonl" ] && cp "$stage/loss.jsonl" "$LOGS/world_model_$(basename "$stage").loss.jsonl"
+  [ -f "$stage/loss_log.jsonl" ] && cp "$stage/loss_log.jsonl" "$LOGS/world_model_$(basename "$stage").loss.jsonl"
 done
 
 # 3. Evaluator: a Qwen3-VL-architecture model trained from scratch on simulator videos
@@ -38,7 +38,10 @@ $BIN train evaluator --stage full --data "$DATA/train" --val-data "$DATA/validat
   2>&1 | tee "$LOGS/evaluator_full.log"
 
 # 4. World-model videos of the episodes' own actions, labelled by the simulator, and the LoRA
-#    adapter fine-tuned on them (report Sec. 4.1).
+#    adapter fine-tuned on them (report Sec. 4.1). The adapter is written beside the data, not
+#    into models/demo: on these world-model videos it stayed at the success prior (see
+#    models/demo/README.md), so the embedded default serves the base evaluator alone. Copy
+#    $DATA/evaluator_lora to models/demo/evaluator_lora to serve it.
 [ -f "$DATA/train_imagined/manifest.json" ] ||
   $BIN imagine --episodes "$DATA/train" --world-model $OUT/world_model --limit 600 \
     --out "$DATA/train_imagined" --seed 1
@@ -46,7 +49,7 @@ $BIN train evaluator --stage full --data "$DATA/train" --val-data "$DATA/validat
   $BIN imagine --episodes "$DATA/validation" --world-model $OUT/world_model --limit 150 \
     --out "$DATA/validation_imagined" --seed 2
 $BIN train evaluator --stage lora --base $OUT/evaluator --data "$DATA/train_imagined" \
-  --val-data "$DATA/validation_imagined" --out $OUT/evaluator_lora --seed 0 \
-  2>&1 | tee "$LOGS/evaluator_lora.log"
+  --val-data "$DATA/validation_imagined" --out "$DATA/evaluator_lora" --seed 0 \
+  --config $OUT/evaluator_full_train.json 2>&1 | tee "$LOGS/evaluator_lora.log"
 
 du -sh $OUT
