@@ -1,0 +1,1 @@
+//! Trainer of the pixel-space world model (filled in next).
