@@ -557,8 +557,10 @@ pub struct TrainEvaluatorArgs {
 
 #[derive(Debug, clap::Args)]
 pub struct TrainWorldModelArgs {
-    /// JSON training spec: {"model": DitConfig, "stages": [TrainConfig, ..]}; "model" may be
-    /// {"preset": "cpu_small" | "tiny", ...keys to override}.
+    /// JSON training spec. The latent DiT: {"model": DitConfig, "stages": [TrainConfig, ..]};
+    /// "model" may be {"preset": "cpu_small" | "tiny", ...keys to override}. The pixel-space
+    /// backbone: {"model": {"backbone": "pixel_unet", ...PixelConfig keys over the CPU preset},
+    /// "steps", "batch", "lr", ...PixelTrainConfig keys}, trained on --episodes.
     #[arg(long)]
     pub config: PathBuf,
     /// Latent clips (safetensors written by `LatentDataset::save`).

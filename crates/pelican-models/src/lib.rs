@@ -5,12 +5,16 @@
 //!   and the q / p / a heads of the report's VLM evaluator (Sec. 4.1).
 //! - `world_model`, `tokenizer`, `ops`, `train` (feature `world-model`): the action-conditioned
 //!   video DiT of Sec. 3, its video tokenizers, differentiable fused ops and training loops.
+//! - `pixel` (feature `world-model`): the pixel-space convolutional world model, the
+//!   second backbone behind the same world-model interface.
 
 #[cfg(feature = "evaluator")]
 pub mod evaluator;
 
 #[cfg(feature = "world-model")]
 pub mod ops;
+#[cfg(feature = "world-model")]
+pub mod pixel;
 #[cfg(feature = "world-model")]
 pub mod tokenizer;
 #[cfg(feature = "world-model")]

@@ -6,3 +6,4 @@
 //!   simulator transitions, weighted on what moves, noise on the conditioning frame).
 
 pub mod pixel;
+pub mod seeded_init;

@@ -13,6 +13,7 @@ mod rollout;
 mod serve;
 mod sim;
 mod train;
+mod train_pixel;
 mod world_model_data;
 
 use crate::cli::{Cli, Command};

@@ -30,6 +30,13 @@ fn world_model(args: TrainWorldModelArgs) -> Result<(), CliError> {
         path: args.config.clone(),
         source,
     })?;
+    let value: serde_json::Value = serde_json::from_str(&text).map_err(|e| CliError::Input {
+        path: args.config.clone(),
+        reason: format!("malformed JSON: {e}"),
+    })?;
+    if super::train_pixel::is_pixel_config(&value) {
+        return super::train_pixel::run(&args, &value);
+    }
     let mut spec = parse_spec(&text).map_err(|reason| CliError::Input {
         path: args.config.clone(),
         reason: format!("expected a training spec {{\"model\":..,\"stages\":[..]}}: {reason}"),

@@ -96,6 +96,12 @@ impl AdamW {
         &self.cfg
     }
 
+    /// Sets the peak learning rate (what warm-up ramps to) for the coming steps: schedules
+    /// beyond warm-up-then-constant (e.g. cosine decay) are computed by the caller.
+    pub fn set_lr(&mut self, lr: f64) {
+        self.cfg.lr = lr;
+    }
+
     /// Global gradient L2 norm.
     pub fn grad_norm(&self, grads: &GradStore) -> Result<f64> {
         let mut total = 0f64;
