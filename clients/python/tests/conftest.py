@@ -46,8 +46,11 @@ def free_port() -> int:
 class ServerProcess:
     """One ``pelican serve --addr 127.0.0.1:PORT`` child process with its log in a temp file."""
 
-    def __init__(self) -> None:
+    def __init__(self, *serve_args: str, start_timeout_s: float = START_TIMEOUT_S) -> None:
+        """``serve_args`` replace ``--no-default-models`` (e.g. none: the demo models)."""
+        self.start_timeout_s = start_timeout_s
         self.binary = pelican_bin()
+        self.serve_args = list(serve_args) if serve_args else ["--no-default-models"]
         self.log = tempfile.NamedTemporaryFile(prefix="pelican-serve-", suffix=".log", delete=False)
         self.process: subprocess.Popen | None = None
         self.port = 0
@@ -63,7 +66,7 @@ class ServerProcess:
         for _ in range(attempts):
             self.port = free_port()
             self.process = subprocess.Popen(
-                [str(self.binary), "serve", "--no-default-models", "--addr", self.target],
+                [str(self.binary), "serve", *self.serve_args, "--addr", self.target],
                 stdout=self.log,
                 stderr=subprocess.STDOUT,
                 stdin=subprocess.DEVNULL,
@@ -74,13 +77,14 @@ class ServerProcess:
                 self.process.kill()
                 self.process.wait()
                 raise RuntimeError(
-                    f"pelican did not report SERVING within {START_TIMEOUT_S} s:\n{self.log_text()}"
+                    f"pelican did not report SERVING within {self.start_timeout_s} s:\n"
+                    f"{self.log_text()}"
                 )
             # It exited (most likely the port was taken in the meantime): try another port.
         raise RuntimeError(f"pelican failed to start {attempts} times:\n{self.log_text()}")
 
     def _wait_serving(self) -> bool:
-        end = time.monotonic() + START_TIMEOUT_S
+        end = time.monotonic() + self.start_timeout_s
         with PelicanClient(self.target, timeout=1.0) as client:
             while time.monotonic() < end:
                 if self.process.poll() is not None:

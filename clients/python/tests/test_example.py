@@ -3,13 +3,16 @@
 from __future__ import annotations
 
 import importlib.util
+import os
 import subprocess
 import sys
+import tempfile
 from pathlib import Path
 
 import numpy as np
+import pytest
 
-from conftest import free_port
+from conftest import ServerProcess, free_port
 
 EXAMPLE = Path(__file__).resolve().parents[1] / "examples" / "policy_runner.py"
 
@@ -82,6 +85,62 @@ def test_runner_gives_up_on_an_unavailable_server():
         "--timeout",
         "3",
     )
+    # The runner asks the server about the robot before its first step.
     assert done.returncode == 3
-    assert done.stdout.count("UNAVAILABLE") == 2
-    assert "UNAVAILABLE for 2 consecutive steps" in done.stderr
+    assert "UNAVAILABLE" in done.stderr
+    assert "is `pelican serve --addr" in done.stderr
+    assert "Traceback" not in done.stderr
+
+
+def test_policy_stays_within_the_limits_the_server_reports():
+    from types import SimpleNamespace
+
+    runner = load_example()
+    # A Panda-like arm on the left side: joint 4 (slot 3) must stay below 0 (the zeros the old
+    # toy policy sent were outside it); a gripper in URDF metres; the right side unused.
+    bounds = [(-2.9, 2.9), (-1.76, 1.76), (-2.9, 2.9), (-3.07, -0.07), (-2.9, 2.9),
+              (-0.02, 3.75), (-2.9, 2.9)]
+    joints = [
+        SimpleNamespace(unified_slot=i, lower=lo, upper=hi, unlimited=False)
+        for i, (lo, hi) in enumerate(bounds)
+    ]
+    joints.append(SimpleNamespace(unified_slot=7, lower=0.0, upper=0.04, unlimited=False))
+    mask = [i < 8 for i in range(28)]
+    limits = runner.Limits.of_robot(SimpleNamespace(joints=joints, unified_slot_mask=mask))
+    state = limits.start()
+    assert -3.07 < state[3] < -0.07 and state[7] == 1.0
+    policy = runner.GaussianPolicy(
+        goal=limits.goal(np.random.default_rng(1)), rows=9, step_size=0.25, noise=0.5,
+        rng=np.random.default_rng(2), limits=limits,
+    )
+    for _ in range(20):
+        for chunk in policy.sample(state, 8):
+            np.testing.assert_array_equal(chunk[0], state)
+            assert np.all(chunk >= limits.lower) and np.all(chunk <= limits.upper)
+            np.testing.assert_array_equal(chunk[:, 8:], 0.0)
+        state = chunk[-1]
+
+
+@pytest.mark.skipif(
+    not os.environ.get("PELICAN_DEMO_MODELS"),
+    reason="set PELICAN_DEMO_MODELS=1 to run the example against `pelican serve` on models/demo "
+    "(.ci/run does)",
+)
+def test_runner_selects_on_the_demo_models():
+    # `pelican serve` with no model flags: the embedded default (models/demo).
+    demo = ServerProcess(
+        "--data-dir", tempfile.mkdtemp(prefix="pelican-demo-"), start_timeout_s=300.0
+    ).start()
+    try:
+        done = subprocess.run(
+            [sys.executable, str(EXAMPLE), "--addr", demo.target, "--require-selection",
+             "--steps", "3", "--candidates", "4", "--timeout", "300"],
+            capture_output=True, text=True, timeout=900,
+        )
+        assert done.returncode == 0, done.stdout + done.stderr + demo.log_text()
+        assert "robot franka_panda: 7 arm joints, 1 gripper(s)" in done.stdout
+        assert "done: 3 steps, 3 selected by the server, 0 policy fallbacks" in done.stdout
+        assert "Traceback" not in done.stderr
+        print(done.stdout)
+    finally:
+        demo.stop()
