@@ -145,7 +145,7 @@ pub fn calibration_json(report: &CalibrationReport, threshold: f64, n: usize) ->
     let value = json!({
         "auroc": opt(report.auroc),
         "accuracy": report.accuracy,
-        "balanced_accuracy": opt(report.balanced_accuracy),
+        "balanced_accuracy": report.balanced_accuracy,
         "f1": opt(report.f1),
         "ece": report.ece,
         "best_threshold": opt(report.best_threshold),
@@ -161,7 +161,7 @@ pub fn calibration_table(report: &CalibrationReport, threshold: f64, n: usize) -
         format!("samples            {n}"),
         format!("threshold          {threshold}"),
         format!("accuracy           {:.4}", report.accuracy),
-        format!("balanced accuracy  {}", f(report.balanced_accuracy)),
+        format!("balanced accuracy  {:.4}", report.balanced_accuracy),
         format!("F1                 {}", f(report.f1)),
         format!("AUROC              {}", f(report.auroc)),
         format!("ECE (10 bins)      {:.4}", report.ece),

@@ -153,6 +153,51 @@ pub fn paired_bootstrap(
     Ok(samples.intervals(config.confidence))
 }
 
+/// Paired bootstrap interval of `mean(a - b)` over paired observations (e.g. a method's
+/// success against the single-sample success on the same states): each resample draws n pair
+/// indices with replacement and applies them to both sides. Same generator, index rule and
+/// percentile rule as [`paired_bootstrap`] (module docs, steps 1, 2 and 4).
+///
+/// Errors: lengths differ, no pairs, a value that is not finite, zero resamples, or a
+/// confidence level outside (0, 1).
+pub fn paired_difference_interval(
+    a: &[f64],
+    b: &[f64],
+    config: &BootstrapConfig,
+) -> Result<Interval, StatsError> {
+    same_length("b", b.len(), "a", a.len())?;
+    at_least("a", a.len(), 1)?;
+    crate::validation::finite("a", a)?;
+    crate::validation::finite("b", b)?;
+    if config.resamples == 0 {
+        return Err(StatsError::CountBelowMinimum {
+            argument: "resamples",
+            value: 0,
+            minimum: 1,
+        });
+    }
+    open_unit("confidence", config.confidence)?;
+    let n = a.len();
+    let mut rng = ChaCha20Rng::seed_from_u64(config.seed);
+    let mut means: Vec<f64> = (0..config.resamples)
+        .map(|_| {
+            (0..n)
+                .map(|_| {
+                    let i = uniform_below(&mut rng, n);
+                    a[i] - b[i]
+                })
+                .sum::<f64>()
+                / n as f64
+        })
+        .collect();
+    means.sort_by(f64::total_cmp);
+    let tail = (1.0 - config.confidence) / 2.0;
+    Ok(Interval {
+        lower: percentile_sorted(&means, tail),
+        upper: percentile_sorted(&means, 1.0 - tail),
+    })
+}
+
 /// Checks a `[policy][condition]` matrix (>= 2 rows, >= 1 column, rectangular, values in
 /// [0, 1]) and returns its number of conditions.
 fn validate_outcomes(argument: &'static str, outcomes: &[Vec<f64>]) -> Result<usize, StatsError> {

@@ -3,12 +3,15 @@
 //!
 //! Conventions:
 //! * A score `s` predicts success when `s >= threshold`.
-//! * Balanced accuracy is the mean of the true-positive and true-negative rates; F1 is
-//!   `2 TP / (2 TP + FP + FN)` (scikit-learn's formulas). AUROC is the Mann-Whitney statistic
-//!   with average ranks, which equals scikit-learn's `roc_auc_score` with tied scores (ties
-//!   count one half). Balanced accuracy, AUROC and the best threshold need both classes and
-//!   are `None` otherwise; F1 is `None` when there is no positive label and no positive
-//!   prediction (scikit-learn's zero-division case).
+//! * Balanced accuracy is the mean recall over the classes present in the labels (scikit-learn's
+//!   `balanced_accuracy_score`): the mean of the true-positive and true-negative rates with
+//!   both classes, and the recall of the one class present when the labels hold one class
+//!   (where scikit-learn also warns that the predictions hold a class absent from the labels).
+//!   F1 is `2 TP / (2 TP + FP + FN)`. AUROC is the Mann-Whitney statistic with average ranks,
+//!   which equals scikit-learn's `roc_auc_score` with tied scores (ties count one half). AUROC
+//!   and the best threshold need both classes and are `None` otherwise; F1 is `None` when
+//!   there is no positive label and no positive prediction (scikit-learn's zero-division
+//!   case).
 //! * ECE uses 10 equal-width bins with edges i/10: bin i holds `i/10 <= s < (i+1)/10`, the
 //!   last bin also holds s = 1. ECE = sum over non-empty bins of
 //!   `(n_bin / n) * |mean score - mean label|`.
@@ -31,8 +34,9 @@ pub const ECE_BINS: usize = 10;
 pub struct CalibrationReport {
     /// Fraction of predictions (`score >= threshold`) equal to the label.
     pub accuracy: f64,
-    /// Mean of TPR and TNR; `None` with one class only.
-    pub balanced_accuracy: Option<f64>,
+    /// Mean recall over the classes present: mean of TPR and TNR with both classes, the
+    /// recall of the class present with one (scikit-learn's `balanced_accuracy_score`).
+    pub balanced_accuracy: f64,
     /// F1 of the positive class; `None` without positive labels or predictions.
     pub f1: Option<f64>,
     /// Area under the ROC curve; `None` with one class only.
@@ -88,11 +92,7 @@ pub fn calibration(
     let both_classes = positives > 0 && negatives > 0;
 
     let accuracy = (confusion.true_positive + confusion.true_negative) as f64 / n;
-    let balanced_accuracy = both_classes.then(|| {
-        (confusion.true_positive as f64 / positives as f64
-            + confusion.true_negative as f64 / negatives as f64)
-            / 2.0
-    });
+    let balanced_accuracy = balanced_accuracy(&confusion, positives, negatives);
     let f1_denominator =
         2 * confusion.true_positive + confusion.false_positive + confusion.false_negative;
     let f1 =
@@ -105,6 +105,19 @@ pub fn calibration(
         ece: expected_calibration_error(labels, scores),
         best_threshold: both_classes.then(|| best_threshold(labels, scores, positives, negatives)),
     })
+}
+
+/// Mean recall over the classes present in the labels (at least one class is present).
+fn balanced_accuracy(confusion: &Confusion, positives: u64, negatives: u64) -> f64 {
+    let recalls: Vec<f64> = [
+        (confusion.true_positive, positives),
+        (confusion.true_negative, negatives),
+    ]
+    .into_iter()
+    .filter(|&(_, total)| total > 0)
+    .map(|(hits, total)| hits as f64 / total as f64)
+    .collect();
+    recalls.iter().sum::<f64>() / recalls.len() as f64
 }
 
 /// Mann-Whitney AUROC: `(rank sum of positives - P(P+1)/2) / (P N)` with average ranks.
@@ -242,7 +255,7 @@ mod tests {
         let scores = [0.1, 0.2, 0.8, 0.9];
         let report = calibration(&labels, &scores, 0.5).unwrap();
         assert_eq!(report.accuracy, 1.0);
-        assert_eq!(report.balanced_accuracy, Some(1.0));
+        assert_eq!(report.balanced_accuracy, 1.0);
         assert_eq!(report.f1, Some(1.0));
         assert_eq!(report.auroc, Some(1.0));
         assert_eq!(report.best_threshold, Some(0.8));
@@ -279,13 +292,17 @@ mod tests {
     fn one_class_leaves_discrimination_undefined() {
         let report = calibration(&[true, true], &[0.2, 0.9], 0.5).unwrap();
         assert_eq!(report.accuracy, 0.5);
-        assert_eq!(report.balanced_accuracy, None);
+        // scikit-learn: the recall of the one class present.
+        assert_eq!(report.balanced_accuracy, 0.5);
         assert_eq!(report.auroc, None);
         assert_eq!(report.best_threshold, None);
         assert_eq!(report.f1, Some(2.0 / 3.0));
         let report = calibration(&[false, false], &[0.2, 0.1], 0.5).unwrap();
         assert_eq!(report.f1, None);
+        assert_eq!(report.balanced_accuracy, 1.0);
         assert_eq!(report.accuracy, 1.0);
+        let report = calibration(&[false, false, false], &[0.7, 0.1, 0.3], 0.5).unwrap();
+        assert_eq!(report.balanced_accuracy, 2.0 / 3.0);
     }
 
     #[test]

@@ -17,7 +17,7 @@ use serde::Serialize;
 use statrs::function::beta::beta_reg;
 
 use crate::error::StatsError;
-use crate::ranks::average_ranks;
+use crate::ranks::{doubled_average_ranks, integer_pearson};
 use crate::validation::paired_sample;
 
 /// A correlation coefficient with its two-sided p-value against "no association".
@@ -79,7 +79,9 @@ pub(crate) fn spearman_value(x: &[f64], y: &[f64]) -> Option<f64> {
     if is_constant(x) || is_constant(y) {
         return None;
     }
-    pearson_coefficient(&average_ranks(x), &average_ranks(y))
+    // Exact on the (doubled, so integer) average ranks: a rho of exactly 0.5 is 0.5, not
+    // 0.49999999999999994 (a gate at 0.5 must pass it).
+    integer_pearson(&doubled_average_ranks(x), &doubled_average_ranks(y))
 }
 
 /// Pearson's r with scipy's exact Beta p-value. `None` when either input is constant.
@@ -134,6 +136,23 @@ fn t_two_sided_p(rho: f64, dof: f64) -> f64 {
 
 #[cfg(test)]
 mod tests {
+
+    #[test]
+    fn spearman_of_exactly_one_half_is_one_half() {
+        // Average ranks [2, 3.5, 3.5, 1] and [3.5, 3.5, 2, 1]: rho = 9 / 18 exactly; the
+        // floating-point Pearson of the ranks gave 0.4999999999999999, which a gate at
+        // 0.5 failed.
+        let rho = spearman(&[1.0, 2.0, 2.0, 0.0], &[4.0, 4.0, 2.0, 1.0])
+            .unwrap()
+            .unwrap();
+        assert_eq!(rho.value, 0.5);
+        assert_eq!(
+            spearman_value(&[1.0, 2.0, 3.0], &[3.0, 2.0, 1.0]),
+            Some(-1.0)
+        );
+        assert_eq!(spearman_value(&[1.0, 1.0, 1.0], &[3.0, 2.0, 1.0]), None);
+    }
+
     use super::*;
 
     #[test]

@@ -89,11 +89,12 @@ fn tau_from_counts(n: usize, counts: PairCounts) -> Option<f64> {
     if counts.x_ties == total || counts.y_ties == total {
         return None;
     }
-    let difference = counts.concordant as f64 - counts.discordant as f64;
-    let tau = difference
-        / ((total - counts.x_ties) as f64).sqrt()
-        / ((total - counts.y_ties) as f64).sqrt();
-    Some(tau.clamp(-1.0, 1.0))
+    // Exact from the pair counts: one rounding when the denominator is an integer.
+    Some(crate::ranks::ratio_over_root(
+        i128::from(counts.concordant) - i128::from(counts.discordant),
+        i128::from(total - counts.x_ties),
+        i128::from(total - counts.y_ties),
+    ))
 }
 
 /// tau-b alone, without validation or p-value (the bootstrap's per-resample statistic).

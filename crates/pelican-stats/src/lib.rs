@@ -39,6 +39,7 @@ mod validation;
 
 pub use bootstrap::{
     BootstrapConfig, MetricInterval, RankingIntervals, ReferenceOutcomes, paired_bootstrap,
+    paired_difference_interval,
 };
 pub use calibration::{CalibrationReport, ReliabilityBin, calibration, reliability_bins};
 pub use correlation::{Correlation, pearson, spearman};

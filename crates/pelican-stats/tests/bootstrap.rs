@@ -281,3 +281,26 @@ fn invalid_inputs_name_the_argument_and_limit() {
         assert!(err.to_string().starts_with("`confidence` ="), "{err}");
     }
 }
+
+#[test]
+fn paired_difference_interval_is_seeded_paired_and_checked() {
+    use pelican_stats::paired_difference_interval;
+    let a: Vec<f64> = (0..40).map(|i| f64::from(u8::from(i % 3 != 0))).collect();
+    let b: Vec<f64> = (0..40).map(|i| f64::from(u8::from(i % 2 == 0))).collect();
+    let cfg = config(2000, 5);
+    let one = paired_difference_interval(&a, &b, &cfg).unwrap();
+    assert_eq!(one, paired_difference_interval(&a, &b, &cfg).unwrap());
+    let mean = a.iter().zip(&b).map(|(x, y)| x - y).sum::<f64>() / 40.0;
+    assert!(
+        one.lower < mean && mean < one.upper,
+        "{one:?} around {mean}"
+    );
+    // Pairing: a constant difference has no spread at all, however noisy each side is.
+    let shifted: Vec<f64> = b.iter().map(|y| y + 0.25).collect();
+    let exact = paired_difference_interval(&shifted, &b, &cfg).unwrap();
+    assert!((exact.lower - 0.25).abs() < 1e-12 && (exact.upper - 0.25).abs() < 1e-12);
+    assert!(paired_difference_interval(&a, &b[..3], &cfg).is_err());
+    assert!(paired_difference_interval(&[], &[], &cfg).is_err());
+    assert!(paired_difference_interval(&[f64::NAN], &[0.0], &cfg).is_err());
+    assert!(paired_difference_interval(&a, &b, &config(0, 1)).is_err());
+}

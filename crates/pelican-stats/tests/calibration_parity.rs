@@ -14,7 +14,8 @@ struct Case {
     scores: Vec<f64>,
     threshold: f64,
     accuracy: f64,
-    balanced_accuracy: Option<f64>,
+    /// Always defined: with one class, the recall of that class (scikit-learn).
+    balanced_accuracy: f64,
     f1: Option<f64>,
     auroc: Option<f64>,
     ece: f64,
@@ -33,12 +34,26 @@ fn calibration_matches_scikit_learn() {
     for case in &cases {
         let report = calibration(&case.labels, &case.scores, case.threshold).unwrap();
         accuracy.check(&case.name, report.accuracy, case.accuracy);
-        balanced.check_option(&case.name, report.balanced_accuracy, case.balanced_accuracy);
+        balanced.check(&case.name, report.balanced_accuracy, case.balanced_accuracy);
         f1.check_option(&case.name, report.f1, case.f1);
         auroc.check_option(&case.name, report.auroc, case.auroc);
         ece.check(&case.name, report.ece, case.ece);
         best.check_option(&case.name, report.best_threshold, case.best_threshold);
     }
+    let one_class: Vec<&Case> = cases
+        .iter()
+        .filter(|c| c.labels.iter().all(|&l| l == c.labels[0]))
+        .collect();
+    assert!(
+        one_class.len() >= 4,
+        "the fixture holds one-class cases (scikit-learn's one-class balanced accuracy)"
+    );
+    assert!(
+        one_class
+            .iter()
+            .any(|c| c.balanced_accuracy > 0.0 && c.balanced_accuracy < 1.0),
+        "a one-class case with mixed predictions, where the recall is strictly between 0 and 1"
+    );
     println!("calibration fixture cases: {}", cases.len());
     for tracker in [&accuracy, &balanced, &f1, &auroc, &ece, &best] {
         tracker.report();

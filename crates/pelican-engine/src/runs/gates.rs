@@ -1,5 +1,14 @@
 //! CI gates of a suite, evaluated on a finished run.
 //!
+//! Comparison rule: every gate is inclusive (`min_*` passes at value >= min, `max_*` at
+//! value <= max), against the threshold as the suite's TOML wrote it (parsed to the nearest
+//! f64). A success rate is computed from its counts by one correctly rounded division
+//! `successes / conditions`; rounding to nearest is monotone, so a rate whose exact value
+//! equals or exceeds the written threshold (5/10 against 0.5, 3/10 against 0.3) always passes.
+//! Rank correlations are computed exactly from integer ranks or pair counts
+//! (`pelican_stats`), so a Spearman rho of exactly 1/2 is 0.5 and passes a gate at 0.5.
+//! MMRV is compared as computed from the rates (differences of rates carry their rounding).
+//!
 //! `no_regression` uses a one-sided exact McNemar test (the exact binomial test on discordant
 //! pairs), not an unpaired two-proportion test and not a bootstrap, because:
 //! - the candidate and the baseline are evaluated on the *same* conditions, so their outcomes
@@ -96,8 +105,14 @@ pub(crate) fn evaluate(gate: &SuiteGate, inputs: &GateInputs<'_>) -> GateOutcome
             None => (false, "no ranking metrics were computed".to_string()),
         },
         Gate::MinSuccess { policy, min } => {
-            let rate = inputs.estimated[*policy];
+            // From the counts, one rounding (see the module docs).
             let successes = inputs.outcomes[*policy].iter().filter(|&&z| z).count();
+            let conditions = inputs.outcomes[*policy].len();
+            let rate = if conditions == 0 {
+                0.0
+            } else {
+                successes as f64 / conditions as f64
+            };
             (
                 rate >= *min,
                 format!(
@@ -218,6 +233,56 @@ mod tests {
         let outcomes = vec![(0..10).map(|i| i < 3).collect(), vec![true; 10]];
         let estimated = [0.3, 1.0];
         assert!(evaluate(&gate, &inputs(&names, &outcomes, &estimated)).passed);
+    }
+
+    #[test]
+    fn gates_are_inclusive_at_the_exact_boundary() {
+        // Success rates k/n against the decimal threshold k/n (the 0.5 case, and
+        // thresholds whose f64 lies below or above the decimal: 0.3, 0.7, 0.1, 0.29).
+        for (k, n, min) in [
+            (5, 10, 0.5),
+            (3, 10, 0.3),
+            (7, 10, 0.7),
+            (1, 10, 0.1),
+            (29, 100, 0.29),
+        ] {
+            let names = vec!["p".to_string()];
+            let outcomes = vec![(0..n).map(|i| i < k).collect::<Vec<bool>>()];
+            let estimated = [f64::from(k) / f64::from(n)];
+            let gate = SuiteGate {
+                name: "min".into(),
+                gate: Gate::MinSuccess { policy: 0, min },
+            };
+            let verdict = evaluate(&gate, &inputs(&names, &outcomes, &estimated));
+            assert!(verdict.passed, "{k}/{n} vs {min}: {}", verdict.detail);
+            let below = vec![(0..n).map(|i| i < k - 1).collect::<Vec<bool>>()];
+            assert!(!evaluate(&gate, &inputs(&names, &below, &estimated)).passed);
+        }
+        // A Spearman rho of exactly 1/2 (average ranks [2, 3.5, 3.5, 1] and [3.5, 3.5, 2, 1];
+        // the floating-point Pearson of the ranks was 0.4999999999999999) against a gate at
+        // 0.5, and MMRV at its maximum.
+        let names = vec!["a".to_string(); 4];
+        let outcomes = vec![vec![true]; 4];
+        let estimated = [0.0; 4];
+        let metrics =
+            pelican_stats::ranking_metrics(&[0.25, 0.5, 0.5, 0.0], &[1.0, 1.0, 0.5, 0.25]).unwrap();
+        assert_eq!(metrics.spearman.unwrap().value, 0.5);
+        let mut with = inputs(&names, &outcomes, &estimated);
+        with.metrics = Some(&metrics);
+        let rho = SuiteGate {
+            name: "rho".into(),
+            gate: Gate::MinRankAgreement {
+                metric: RankMetric::Spearman,
+                min: 0.5,
+            },
+        };
+        let verdict = evaluate(&rho, &with);
+        assert!(verdict.passed, "{}", verdict.detail);
+        let mmrv = SuiteGate {
+            name: "mmrv".into(),
+            gate: Gate::MaxMmrv { max: metrics.mmrv },
+        };
+        assert!(evaluate(&mmrv, &with).passed);
     }
 
     #[test]
