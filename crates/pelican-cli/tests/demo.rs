@@ -132,4 +132,39 @@ fn demo_writes_the_three_tables_from_measurements() {
         out.path().join("rollouts").read_dir().unwrap().count() >= 2,
         "GIF strips"
     );
+    // Provenance: every model names its folders and each file's SHA-256, which are the
+    // files' own hashes.
+    assert!(manifest["settings"]["models_dir"].is_string(), "{manifest}");
+    for model in manifest["models"].as_array().unwrap() {
+        assert!(!model["folders"].as_array().unwrap().is_empty(), "{model}");
+        let files = model["files"].as_array().unwrap();
+        assert!(!files.is_empty(), "{model}");
+        for file in files {
+            let bytes = std::fs::read(models.path().join(file["path"].as_str().unwrap())).unwrap();
+            let digest = pelican_engine::model_version::file_hashes(
+                models.path(),
+                &[models
+                    .path()
+                    .join(file["path"].as_str().unwrap())
+                    .parent()
+                    .unwrap()],
+            )
+            .unwrap();
+            let own = digest
+                .iter()
+                .find(|f| f.path == file["path"].as_str().unwrap())
+                .unwrap();
+            assert_eq!(own.bytes, bytes.len() as u64);
+            assert_eq!(file["sha256"].as_str().unwrap(), own.sha256);
+        }
+    }
+    // A person's report: strips at 256 px or more, inline code as <code>.
+    assert!(html.contains("class=\"strip\""), "rollout strips");
+    assert!(html.contains("<code>pelican demo</code>"), "inline code");
+    // Progress lines on stderr, which is not a terminal here.
+    let stderr = String::from_utf8_lossy(&run.stderr);
+    assert!(
+        stderr.contains("pelican demo: "),
+        "progress lines: {stderr}"
+    );
 }

@@ -51,6 +51,45 @@ impl ModelVersion {
     }
 }
 
+/// One file of a checkpoint folder with its own SHA-256 (a report's provenance names each).
+#[derive(Debug, Clone, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+pub struct ModelFile {
+    /// Relative to the `base` given to [`file_hashes`], `/`-separated.
+    pub path: String,
+    pub bytes: u64,
+    /// Lowercase hex SHA-256 of the file's bytes.
+    pub sha256: String,
+}
+
+/// The SHA-256 of every regular file under each of `dirs` (recursively), named relative to
+/// `base` and sorted by that name: the files whose (path, length, bytes) make up
+/// [`ModelVersion::of_dirs`].
+pub fn file_hashes(base: &Path, dirs: &[&Path]) -> Result<Vec<ModelFile>, EngineError> {
+    let mut out = Vec::new();
+    for dir in dirs {
+        let mut files = Vec::new();
+        collect_files(dir, dir, &mut files)?;
+        for relative in files {
+            let path = dir.join(&relative);
+            let bytes = std::fs::read(&path).map_err(|e| {
+                EngineError::Internal(format!("cannot read {}: {e}", path.display()))
+            })?;
+            let name = path
+                .strip_prefix(base)
+                .unwrap_or(&path)
+                .to_string_lossy()
+                .replace('\\', "/");
+            out.push(ModelFile {
+                path: name,
+                bytes: bytes.len() as u64,
+                sha256: hex::encode(Sha256::digest(&bytes)),
+            });
+        }
+    }
+    out.sort_by(|a, b| a.path.cmp(&b.path));
+    Ok(out)
+}
+
 fn collect_files(root: &Path, dir: &Path, out: &mut Vec<String>) -> Result<(), EngineError> {
     let entries = std::fs::read_dir(dir)
         .map_err(|e| EngineError::Internal(format!("cannot list {}: {e}", dir.display())))?;
@@ -88,5 +127,23 @@ mod tests {
         std::fs::write(dir.path().join("sub/w.bin"), [1u8, 2, 4]).unwrap();
         let c = ModelVersion::of_dirs("evaluator", &[dir.path()]).unwrap();
         assert_ne!(a.sha256, c.sha256);
+    }
+
+    #[test]
+    fn file_hashes_name_each_file_relative_to_the_base() {
+        let base = tempfile::tempdir().unwrap();
+        let dir = base.path().join("evaluator");
+        std::fs::create_dir_all(dir.join("sub")).unwrap();
+        std::fs::write(dir.join("config.json"), "{}").unwrap();
+        std::fs::write(dir.join("sub/w.bin"), [1u8, 2, 3]).unwrap();
+        let files = file_hashes(base.path(), &[&dir]).unwrap();
+        let names: Vec<&str> = files.iter().map(|f| f.path.as_str()).collect();
+        assert_eq!(names, ["evaluator/config.json", "evaluator/sub/w.bin"]);
+        assert_eq!(files[1].bytes, 3);
+        // sha256 of the bytes 01 02 03.
+        assert_eq!(
+            files[1].sha256,
+            "039058c6f2c0cb492c533b0a4d14ef77cc0f78abccced5287d84a1a2011cfb81"
+        );
     }
 }

@@ -80,6 +80,23 @@ impl Section {
         self.blocks.push(Block::Image(ImageBlock {
             file: file.into(),
             caption: caption.into(),
+            panels: Vec::new(),
+        }));
+        self
+    }
+
+    /// A strip of panels side by side (e.g. [`crate::write_gif_strip`]'s predicted | truth),
+    /// named left to right; HTML draws each panel at 256 px or more with its name above it.
+    pub fn strip<S: Into<String>>(
+        mut self,
+        file: impl Into<String>,
+        caption: impl Into<String>,
+        panels: impl IntoIterator<Item = S>,
+    ) -> Self {
+        self.blocks.push(Block::Image(ImageBlock {
+            file: file.into(),
+            caption: caption.into(),
+            panels: panels.into_iter().map(Into::into).collect(),
         }));
         self
     }
@@ -103,6 +120,10 @@ pub struct ImageBlock {
     /// Path relative to the report folder, `/`-separated.
     pub file: String,
     pub caption: String,
+    /// Names of the panels laid side by side in the image, left to right (a rollout strip:
+    /// prediction, ground truth); empty for a plain image.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub panels: Vec<String>,
 }
 
 /// Column alignment.

@@ -13,7 +13,7 @@ use crate::error::ReportError;
 /// Frames per second of [`write_gif_strip`]: the simulator's episode rate.
 pub const DEFAULT_FPS: f64 = 4.0;
 /// Pixels of white between the two panels.
-const GAP: u32 = 2;
+pub const GAP: u32 = 2;
 
 /// Writes `predicted` beside `truth` as a looping GIF at [`DEFAULT_FPS`].
 pub fn write_gif_strip(

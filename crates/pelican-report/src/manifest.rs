@@ -20,7 +20,16 @@ pub struct ModelEntry {
     /// "world_model", "tokenizer" or "evaluator".
     pub component: String,
     pub name: String,
+    /// The checkpoint's version: SHA-256 over (relative path, length, bytes) of every file of
+    /// its folders, in path order (`pelican_engine::model_version::ModelVersion`).
     pub sha256: String,
+    /// The checkpoint's folders, relative to the models folder the manifest's settings name
+    /// (`models_dir`); empty when the report did not load the models itself.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub folders: Vec<String>,
+    /// Every file of those folders with its own SHA-256, paths relative to the models folder.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub files: Vec<FileEntry>,
 }
 
 /// One file [`crate::write_report`] wrote.

@@ -1,9 +1,13 @@
 //! [`Figure`] -> SVG, written by hand: a few dozen elements per plot, deterministic output
 //! (fixed number formatting), no font files and no plotting dependency.
 //!
-//! Layout: a fixed 480 x 360 canvas with margins for tick labels; data coordinates map
-//! linearly into the plot area; values outside the axis range are clamped to its edge so a
-//! point never escapes the frame.
+//! Layout: a 480 x 360 canvas with margins for tick labels (a bar chart grows downwards by one
+//! line per extra line of its wrapped group labels); data coordinates map linearly into the
+//! plot area; values outside the axis range are clamped to its edge so a point never escapes
+//! the frame. No text leaves the canvas: widths are estimated from a conservative average
+//! glyph width ([`CHAR_WIDTH`] of the font size), group labels wrap at word boundaries to their
+//! group's width, and a point label that would pass the right edge sits left of its point
+//! (checked by laying the page out in a browser, `tests/browser.rs`).
 
 use std::fmt::Write as _;
 
@@ -15,6 +19,52 @@ const LEFT: f64 = 56.0;
 const RIGHT: f64 = 16.0;
 const TOP: f64 = 32.0;
 const BOTTOM: f64 = 52.0;
+/// Estimated advance of one character as a fraction of the font size (sans-serif averages
+/// about 0.5; 0.62 leaves room for wide glyphs).
+const CHAR_WIDTH: f64 = 0.62;
+/// Line height of 11 px text.
+const LINE: f64 = 12.0;
+/// Smallest distance of any text from the canvas edge.
+const EDGE: f64 = 3.0;
+
+/// Estimated width in px of `text` at `font_size`.
+fn text_width(text: &str, font_size: f64) -> f64 {
+    text.chars().count() as f64 * CHAR_WIDTH * font_size
+}
+
+/// Splits `text` into lines of at most `width` px at 11 px (at word boundaries; a single word
+/// wider than that is cut into pieces).
+fn wrap(text: &str, width: f64) -> Vec<String> {
+    let max_chars = ((width / (CHAR_WIDTH * 11.0)).floor() as usize).max(1);
+    let mut lines: Vec<String> = Vec::new();
+    let mut line = String::new();
+    for word in text.split_whitespace() {
+        let mut word: Vec<char> = word.chars().collect();
+        while word.len() > max_chars {
+            if !line.is_empty() {
+                lines.push(std::mem::take(&mut line));
+            }
+            lines.push(word.drain(..max_chars).collect());
+        }
+        let word: String = word.into_iter().collect();
+        if word.is_empty() {
+            continue;
+        }
+        if line.is_empty() {
+            line = word;
+        } else if line.chars().count() + 1 + word.chars().count() <= max_chars {
+            line.push(' ');
+            line.push_str(&word);
+        } else {
+            lines.push(std::mem::replace(&mut line, word));
+        }
+    }
+    if !line.is_empty() || lines.is_empty() {
+        lines.push(line);
+    }
+    lines
+}
+
 /// Colours of bar series and point labels, cycled (colour-blind-safe Okabe-Ito palette).
 const PALETTE: [&str; 8] = [
     "#0072B2", "#E69F00", "#009E73", "#CC79A7", "#56B4E9", "#D55E00", "#F0E442", "#000000",
@@ -75,18 +125,22 @@ impl Axis {
     }
 }
 
-fn header(out: &mut String, title: &str) {
+fn header(out: &mut String, title: &str, height: f64) {
     let _ = write!(
         out,
-        "<svg xmlns=\"http://www.w3.org/2000/svg\" viewBox=\"0 0 {WIDTH} {HEIGHT}\" \
-         width=\"{WIDTH}\" height=\"{HEIGHT}\" font-family=\"sans-serif\" font-size=\"11\" \
+        "<svg xmlns=\"http://www.w3.org/2000/svg\" viewBox=\"0 0 {WIDTH} {height}\" \
+         width=\"{WIDTH}\" height=\"{height}\" font-family=\"sans-serif\" font-size=\"11\" \
          role=\"img\" aria-label=\"{}\">",
         escape(title)
     );
+    // A title too wide for the canvas at 13 px is set smaller (never below 9 px).
+    let size = (13.0_f64)
+        .min((WIDTH - 2.0 * EDGE) / (text_width(title, 1.0) * 1.1).max(1e-9))
+        .max(9.0);
     let _ = write!(
         out,
-        "<rect width=\"{WIDTH}\" height=\"{HEIGHT}\" fill=\"white\"/>\
-         <text x=\"{:.1}\" y=\"18\" text-anchor=\"middle\" font-size=\"13\" \
+        "<rect width=\"{WIDTH}\" height=\"{height}\" fill=\"white\"/>\
+         <text x=\"{:.1}\" y=\"18\" text-anchor=\"middle\" font-size=\"{size:.1}\" \
          font-weight=\"bold\">{}</text>",
         WIDTH / 2.0,
         escape(title)
@@ -139,7 +193,7 @@ fn scatter(plot: &ScatterPlot) -> String {
     let x = Axis::new(plot.x_range, LEFT, WIDTH - RIGHT);
     let y = Axis::new(plot.y_range, HEIGHT - BOTTOM, TOP);
     let mut out = String::new();
-    header(&mut out, &plot.title);
+    header(&mut out, &plot.title, HEIGHT);
     y_axis(&mut out, &y, &plot.y_label);
     for tick in x.ticks() {
         let px = x.map(tick);
@@ -221,15 +275,21 @@ fn scatter(plot: &ScatterPlot) -> String {
                 x.map(upper)
             );
         }
+        // Right of the point, or left of it where the label would pass the right edge.
+        let (label_x, anchor) = if px + 6.0 + text_width(&point.label, 11.0) > WIDTH - EDGE {
+            (px - 6.0, "end")
+        } else {
+            (px + 6.0, "start")
+        };
         let _ = write!(
             out,
             "<circle class=\"point\" cx=\"{px:.1}\" cy=\"{py:.1}\" r=\"4\" fill=\"{colour}\">\
              <title>{}: ({:.3}, {:.3})</title></circle>\
-             <text x=\"{:.1}\" y=\"{label_y:.1}\" fill=\"{colour}\">{}</text>",
+             <text x=\"{label_x:.1}\" y=\"{label_y:.1}\" text-anchor=\"{anchor}\" \
+             fill=\"{colour}\">{}</text>",
             escape(&point.label),
             point.x,
             point.y,
-            px + 6.0,
             escape(&point.label)
         );
     }
@@ -239,13 +299,22 @@ fn scatter(plot: &ScatterPlot) -> String {
 
 fn bars(chart: &BarChart) -> String {
     let y = Axis::new(chart.y_range, HEIGHT - BOTTOM, TOP);
-    let mut out = String::new();
-    header(&mut out, &chart.title);
-    y_axis(&mut out, &y, &chart.y_label);
-    frame(&mut out);
     let groups = chart.groups.len().max(1) as f64;
     let series = chart.series.len().max(1) as f64;
     let group_width = (WIDTH - LEFT - RIGHT) / groups;
+    // Group labels wrap to their group's width (less a small gap); the canvas grows by the
+    // extra lines, so the legend stays below them.
+    let labels: Vec<Vec<String>> = chart
+        .groups
+        .iter()
+        .map(|g| wrap(&g.label, group_width - 4.0))
+        .collect();
+    let extra_lines = labels.iter().map(Vec::len).max().unwrap_or(1).max(1) - 1;
+    let height = HEIGHT + LINE * extra_lines as f64;
+    let mut out = String::new();
+    header(&mut out, &chart.title, height);
+    y_axis(&mut out, &y, &chart.y_label);
+    frame(&mut out);
     let bar_width = group_width * 0.8 / series;
     let base = y.map(y.lo.max(0.0).min(y.hi));
     for (g, group) in chart.groups.iter().enumerate() {
@@ -280,13 +349,17 @@ fn bars(chart: &BarChart) -> String {
                 );
             }
         }
-        let _ = write!(
-            out,
-            "<text x=\"{:.1}\" y=\"{:.1}\" text-anchor=\"middle\">{}</text>",
-            LEFT + (g as f64 + 0.5) * group_width,
-            HEIGHT - BOTTOM + 16.0,
-            escape(&group.label)
-        );
+        let centre = LEFT + (g as f64 + 0.5) * group_width;
+        let _ = write!(out, "<text class=\"group\" text-anchor=\"middle\">");
+        for (i, line) in labels[g].iter().enumerate() {
+            let _ = write!(
+                out,
+                "<tspan x=\"{centre:.1}\" y=\"{:.1}\">{}</tspan>",
+                HEIGHT - BOTTOM + 16.0 + LINE * i as f64,
+                escape(line)
+            );
+        }
+        out.push_str("</text>");
     }
     // Legend along the bottom edge.
     let mut lx = LEFT;
@@ -296,12 +369,12 @@ fn bars(chart: &BarChart) -> String {
             out,
             "<rect x=\"{lx:.1}\" y=\"{:.1}\" width=\"10\" height=\"10\" fill=\"{colour}\"/>\
              <text x=\"{:.1}\" y=\"{:.1}\">{}</text>",
-            HEIGHT - 20.0,
+            height - 20.0,
             lx + 14.0,
-            HEIGHT - 11.0,
+            height - 11.0,
             escape(name)
         );
-        lx += 24.0 + 6.5 * name.chars().count() as f64;
+        lx += 24.0 + text_width(name, 11.0);
     }
     out.push_str("</svg>");
     out
@@ -405,6 +478,46 @@ mod tests {
         let svg = render(&Figure::Bars(chart));
         assert_eq!(svg.matches("class=\"bar\"").count(), 3);
         assert_eq!(svg.matches("class=\"interval\"").count(), 1);
-        assert!(svg.contains(">estimated</text>") && svg.contains(">stack</text>"));
+        assert!(svg.contains(">estimated</text>") && svg.contains(">stack</tspan>"));
+    }
+
+    #[test]
+    fn long_group_labels_wrap_and_grow_the_canvas() {
+        assert_eq!(wrap("a bb ccc", 1000.0), ["a bb ccc"]);
+        assert_eq!(
+            wrap("evaluator on simulator video", 70.0),
+            ["evaluator", "on", "simulator", "video"]
+        );
+        assert_eq!(wrap("abcdefghijkl", 34.0), ["abcd", "efgh", "ijkl"]);
+        assert_eq!(wrap("", 50.0), [""]);
+        let chart = BarChart {
+            title: "t".into(),
+            y_label: "y".into(),
+            y_range: (0.0, 1.0),
+            series: vec!["s".into()],
+            groups: (0..6)
+                .map(|i| BarGroup {
+                    label: format!("method number {i} with a long name"),
+                    bars: vec![Some(Bar {
+                        value: 0.5,
+                        interval: None,
+                    })],
+                })
+                .collect(),
+        };
+        let svg = render(&Figure::Bars(chart));
+        assert!(svg.contains("<tspan"), "{svg}");
+        assert!(
+            !svg.contains(&format!("height=\"{HEIGHT}\"")),
+            "the canvas grew: {svg}"
+        );
+    }
+
+    #[test]
+    fn a_point_label_at_the_right_edge_sits_left_of_the_point() {
+        let mut p = plot();
+        p.points[1].label = "a rather long checkpoint name".into();
+        let svg = render(&Figure::Scatter(p));
+        assert!(svg.contains("text-anchor=\"end\" fill="), "{svg}");
     }
 }

@@ -67,6 +67,8 @@ fn writes_every_file_with_hashes() {
         component: "evaluator".into(),
         name: "tiny".into(),
         sha256: "cd".repeat(32),
+        folders: Vec::new(),
+        files: Vec::new(),
     });
     manifest.seeds.insert("suite".into(), 7);
     let report = report();

@@ -38,6 +38,33 @@ impl DemoModels {
         }
     }
 
+    /// The models folder.
+    pub fn dir(&self) -> &Path {
+        &self.dir
+    }
+
+    /// The folders of each component the server loads from here, as
+    /// `pelican_engine::model_version::ModelVersion` hashes them: the world model (with its
+    /// tokenizer inside), the tokenizer, and the evaluator with its adapter when present.
+    pub fn component_folders(&self) -> Vec<(&'static str, Vec<PathBuf>)> {
+        let mut out = Vec::new();
+        if let Some(world_model) = self.world_model_dir() {
+            // A latent model carries its tokenizer; a pixel-space model has none.
+            let tokenizer = world_model.join("tokenizer");
+            if tokenizer.is_dir() {
+                out.push(("tokenizer", vec![tokenizer]));
+            }
+            out.push(("world_model", vec![world_model]));
+        }
+        if let Some(paths) = self.evaluator_paths() {
+            let mut dirs = vec![paths.model_dir.clone()];
+            dirs.extend(paths.adapter_dir.clone());
+            dirs.extend(paths.heads_dir.clone());
+            out.push(("evaluator", dirs));
+        }
+        out
+    }
+
     /// The world-model checkpoint, when present.
     pub fn world_model_dir(&self) -> Option<PathBuf> {
         let dir = self.dir.join(WORLD_MODEL);

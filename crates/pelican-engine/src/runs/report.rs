@@ -351,6 +351,8 @@ pub fn run_report(summary: &RunSummary, suite: Option<&ValidSuite>) -> (Report, 
             component: m.component.clone(),
             name: m.name.clone(),
             sha256: m.sha256.clone(),
+            folders: Vec::new(),
+            files: Vec::new(),
         })
         .collect();
     let settings = &mut manifest.settings;

@@ -8,6 +8,7 @@
 //! Module map: [`world`] (the reference world as the demo uses it), [`policy_eval`],
 //! [`selection`], [`tables`] (statistics and Markdown), [`wire`] (message conversions).
 
+mod diagnostics;
 mod policy_eval;
 mod selection;
 mod tables;
@@ -116,6 +117,7 @@ struct Report<'a> {
     world_model_fidelity: &'a policy_eval::Fidelity,
     action_selection: &'a [tables::SelectionRow],
     test_time_scaling: &'a [tables::ScalingRow],
+    diagnostics: &'a diagnostics::Diagnostics,
     policy_records: &'a [policy_eval::ConditionOutcome],
     selection_records: &'a [selection::SelectionState],
 }
@@ -156,8 +158,25 @@ async fn run_async(args: DemoArgs) -> Result<(), CliError> {
         .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
     );
     bar.set_message("policy evaluation");
-    let evaluation =
-        policy_eval::run(&mut clients, &world, sizes.conditions, sizes.seed, &bar).await?;
+    let heartbeat = crate::progress::heartbeat(&bar, "pelican demo");
+    // The world model's own resolution, for the diagnostics' round-trip row (known when the
+    // server runs in-process on a models folder).
+    let round_trip = args
+        .server
+        .is_none()
+        .then(|| super::demo_models::DemoModels::find(args.models.as_deref()))
+        .flatten()
+        .and_then(|m| m.world_model_dir())
+        .and_then(|dir| diagnostics::RoundTrip::of_world_model(&dir));
+    let evaluation = policy_eval::run(
+        &mut clients,
+        &world,
+        sizes.conditions,
+        sizes.seed,
+        round_trip.as_ref(),
+        &bar,
+    )
+    .await?;
     bar.set_message("action selection");
     let selection_started = std::time::Instant::now();
     let (states, models) = selection::run(
@@ -171,6 +190,8 @@ async fn run_async(args: DemoArgs) -> Result<(), CliError> {
     )
     .await?;
     let selection_seconds = selection_started.elapsed().as_secs_f64();
+    let diagnostics = diagnostics::measure(&evaluation, &states, round_trip.as_ref());
+    drop(heartbeat);
     bar.finish_and_clear();
 
     let policy_table = tables::policy_table(&policies, &evaluation, sizes.conditions)?;
@@ -210,6 +231,7 @@ async fn run_async(args: DemoArgs) -> Result<(), CliError> {
         world_model_fidelity: &evaluation.fidelity,
         action_selection: &selection_rows,
         test_time_scaling: &scaling_rows,
+        diagnostics: &diagnostics,
         policy_records: &evaluation.outcomes,
         selection_records: &states,
     };
@@ -226,16 +248,27 @@ async fn run_async(args: DemoArgs) -> Result<(), CliError> {
             strips: &strips,
         },
     );
+    document
+        .sections
+        .extend(diagnostics::sections(&diagnostics, &evaluation.fidelity));
     document.data = serde_json::to_value(&data).map_err(|e| CliError::Model(e.to_string()))?;
     let mut manifest = pelican_report::Manifest::now();
+    // With the server in-process, the demo knows the folders it loaded: name each file's hash.
+    let local = args
+        .server
+        .is_none()
+        .then(|| super::demo_models::DemoModels::find(args.models.as_deref()))
+        .flatten();
     manifest.models = models
         .iter()
-        .map(|(component, name, sha256)| pelican_report::ModelEntry {
-            component: component.clone(),
-            name: name.clone(),
-            sha256: sha256.clone(),
-        })
-        .collect();
+        .map(|(component, name, sha256)| model_entry(local.as_ref(), component, name, sha256))
+        .collect::<Result<_, _>>()?;
+    if let Some(local) = &local {
+        manifest.settings.insert(
+            "models_dir".into(),
+            relative_to_cwd(local.dir()).display().to_string().into(),
+        );
+    }
     manifest.seeds.insert("demo".into(), sizes.seed);
     manifest.settings.insert(
         "sizes".into(),
@@ -261,6 +294,65 @@ async fn run_async(args: DemoArgs) -> Result<(), CliError> {
         written.html.display()
     );
     Ok(())
+}
+
+/// The manifest entry of one model the server reported; with the models folder at hand, its
+/// folders and every file's SHA-256 (a reader checks the report against the files in git).
+fn model_entry(
+    local: Option<&super::demo_models::DemoModels>,
+    component: &str,
+    name: &str,
+    sha256: &str,
+) -> Result<pelican_report::ModelEntry, CliError> {
+    let mut entry = pelican_report::ModelEntry {
+        component: component.to_string(),
+        name: name.to_string(),
+        sha256: sha256.to_string(),
+        folders: Vec::new(),
+        files: Vec::new(),
+    };
+    let Some(local) = local else {
+        return Ok(entry);
+    };
+    let Some((_, dirs)) = local
+        .component_folders()
+        .into_iter()
+        .find(|(c, _)| *c == component)
+    else {
+        return Ok(entry);
+    };
+    let refs: Vec<&Path> = dirs.iter().map(PathBuf::as_path).collect();
+    let files = pelican_engine::model_version::file_hashes(local.dir(), &refs)
+        .map_err(|e| CliError::Model(format!("hashing the {component} files: {e}")))?;
+    entry.folders = dirs
+        .iter()
+        .map(|d| {
+            d.strip_prefix(local.dir())
+                .unwrap_or(d)
+                .to_string_lossy()
+                .replace('\\', "/")
+        })
+        .collect();
+    entry.files = files
+        .into_iter()
+        .map(|f| pelican_report::FileEntry {
+            path: f.path,
+            bytes: f.bytes,
+            sha256: f.sha256,
+        })
+        .collect();
+    Ok(entry)
+}
+
+/// `path` relative to the working directory when it lies under it (a report written from the
+/// repository root names `models/demo`, not an absolute path of one machine).
+fn relative_to_cwd(path: &Path) -> PathBuf {
+    let absolute = std::fs::canonicalize(path).unwrap_or_else(|_| path.to_path_buf());
+    std::env::current_dir()
+        .ok()
+        .and_then(|cwd| std::fs::canonicalize(cwd).ok())
+        .and_then(|cwd| absolute.strip_prefix(cwd).ok().map(Path::to_path_buf))
+        .unwrap_or(absolute)
 }
 
 /// GIF strips of predicted beside simulated frames; their paths relative to `out`.

@@ -5,7 +5,10 @@ use pelican_proto::v1;
 use pelican_report::{
     Bar, BarChart, BarGroup, Figure, Interval, Report, ScatterPlot, ScatterPoint, Section, Table,
 };
-use pelican_stats::{SelectionTrial, calibration, selection_metrics, spearman, wilson_interval};
+use pelican_stats::{
+    BootstrapConfig, SelectionTrial, calibration, paired_difference_interval, selection_metrics,
+    spearman, wilson_interval,
+};
 use serde::Serialize;
 
 use super::policy_eval::{ConditionOutcome, Fidelity, PolicyEvaluation};
@@ -137,7 +140,7 @@ pub struct ValidationRow {
     pub videos: String,
     pub n: usize,
     pub accuracy: f64,
-    pub balanced_accuracy: Option<f64>,
+    pub balanced_accuracy: f64,
     pub f1: Option<f64>,
     pub auroc: Option<f64>,
     pub ece: f64,
@@ -213,33 +216,17 @@ pub struct ScalingRow {
     pub slowdown_vs_m1: f64,
 }
 
-/// Paired bootstrap (resampling states) of mean(a - b), percentile 95 % interval, seeded.
-fn paired_gain_ci(a: &[bool], b: &[bool], seed: u64) -> (f64, f64) {
-    let n = a.len();
-    if n == 0 {
-        return (0.0, 0.0);
-    }
-    let mut state = seed ^ 0x0005_DEEC_E66D;
-    let mut next = || {
-        state = state.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = state;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        ((z ^ (z >> 31)) % n as u64) as usize
+/// Paired bootstrap (resampling states) of mean(chosen - single), 95 % percentile interval in
+/// percentage points, seeded: pelican-stats' paired bootstrap (2,000 resamples).
+fn paired_gain_ci(chosen: &[bool], single: &[bool], seed: u64) -> Result<(f64, f64), CliError> {
+    let as_f64 = |v: &[bool]| -> Vec<f64> { v.iter().map(|&x| f64::from(u8::from(x))).collect() };
+    let config = BootstrapConfig {
+        resamples: 2000,
+        confidence: 0.95,
+        seed,
     };
-    let mut means: Vec<f64> = (0..2000)
-        .map(|_| {
-            (0..n)
-                .map(|_| {
-                    let i = next();
-                    f64::from(u8::from(a[i])) - f64::from(u8::from(b[i]))
-                })
-                .sum::<f64>()
-                / n as f64
-        })
-        .collect();
-    means.sort_by(f64::total_cmp);
-    (100.0 * means[49], 100.0 * means[1949])
+    let i = paired_difference_interval(&as_f64(chosen), &as_f64(single), &config).map_err(stats)?;
+    Ok((100.0 * i.lower, 100.0 * i.upper))
 }
 
 /// How a method picks a candidate from a state's pool.
@@ -262,28 +249,31 @@ pub fn selection_tables(
         }),
         ("oracle best of M", &oracle_choice),
     ];
-    let single: Vec<bool> = states.iter().map(|s| s.candidate_success[0]).collect();
-    let mut rows = Vec::new();
-    for (name, choose) in methods {
-        let trials: Vec<SelectionTrial> = states
+    let trials_of = |choose: &Chooser| -> Vec<SelectionTrial> {
+        states
             .iter()
             .map(|s| SelectionTrial {
                 candidate_success: s.candidate_success.clone(),
                 chosen: choose(s),
             })
-            .collect();
+            .collect()
+    };
+    let single = selection_metrics(&trials_of(&|_| 0)).map_err(stats)?;
+    let single_success: Vec<bool> = states.iter().map(|s| s.candidate_success[0]).collect();
+    let mut rows = Vec::new();
+    for (name, choose) in methods {
+        let trials = trials_of(choose);
         let m = selection_metrics(&trials).map_err(stats)?;
-        let chosen: Vec<bool> = states
+        let chosen: Vec<bool> = trials
             .iter()
-            .map(|s| s.candidate_success[choose(s)])
+            .map(|t| t.candidate_success[t.chosen])
             .collect();
         let successes = chosen.iter().filter(|&&x| x).count() as u64;
-        let single_rate = single.iter().filter(|&&x| x).count() as f64 / single.len().max(1) as f64;
         rows.push(SelectionRow {
             method: name.to_string(),
             success: rate(successes, states.len() as u64)?,
-            gain_pp: 100.0 * (m.success_rate - single_rate),
-            gain_ci_pp: paired_gain_ci(&chosen, &single, seed),
+            gain_pp: 100.0 * (m.success_rate - single.success_rate),
+            gain_ci_pp: paired_gain_ci(&chosen, &single_success, seed)?,
             oracle_gap_pp: 100.0 * m.oracle_gap,
             selection_recall: m.selection_recall,
         });
@@ -295,22 +285,26 @@ pub fn selection_tables(
     let mut scaling = Vec::new();
     let mut base_seconds = None;
     for (j, &m) in m_values.iter().enumerate() {
-        let successes = states
+        // The first M candidates of each pool and pelican's choice among them.
+        let trials: Vec<SelectionTrial> = states
             .iter()
-            .filter(|s| s.candidate_success[s.scaling[j].choice])
+            .map(|s| SelectionTrial {
+                candidate_success: s.candidate_success[..m.min(pool)].to_vec(),
+                chosen: s.scaling[j].choice,
+            })
+            .collect();
+        let metrics = selection_metrics(&trials).map_err(stats)?;
+        let successes = trials
+            .iter()
+            .filter(|t| t.candidate_success[t.chosen])
             .count() as u64;
-        let any = states
-            .iter()
-            .filter(|s| s.candidate_success[..m.min(pool)].iter().any(|&x| x))
-            .count() as f64
-            / states.len().max(1) as f64;
         let seconds =
             states.iter().map(|s| s.scaling[j].seconds).sum::<f64>() / states.len().max(1) as f64;
         let base = *base_seconds.get_or_insert(seconds);
         scaling.push(ScalingRow {
             m,
             success: rate(successes, states.len() as u64)?,
-            any_success: any,
+            any_success: metrics.any_success,
             seconds_per_decision: seconds,
             slowdown_vs_m1: seconds / base.max(1e-9),
         });
@@ -450,7 +444,7 @@ pub fn document(title: &str, intro: &str, t: &Tables<'_>) -> Report {
             v.videos.clone(),
             v.n.to_string(),
             format!("{:.3}", v.accuracy),
-            opt(v.balanced_accuracy, 3),
+            format!("{:.3}", v.balanced_accuracy),
             opt(v.f1, 3),
             opt(v.auroc, 3),
             format!("{:.3}", v.ece),
@@ -489,9 +483,10 @@ pub fn document(title: &str, intro: &str, t: &Tables<'_>) -> Report {
             .join(", ")
     ));
     let fidelity = t.strips.iter().fold(fidelity, |s, file| {
-        s.image(
+        s.strip(
             file.clone(),
-            format!("{file}: world model (left) beside the simulator (right)"),
+            format!("`{file}`: world model (left) beside the simulator (right)"),
+            ["world model (prediction)", "simulator (ground truth)"],
         )
     });
 
