@@ -6,6 +6,7 @@
 //! - [`config_file`]: `serve --config FILE` (TOML keys = serve's flags).
 //! - [`input`]: readers of the JSON files the subcommands take.
 //! - [`output`]: JSON and table rendering.
+//! - [`progress`]: plain progress lines on stderr where no terminal shows the bar.
 //! - [`error`]: [`error::CliError`] and its exit code.
 //!
 //! Exit codes: 0 success, 2 error (bad input, failed server); 1 is reserved for a failed
@@ -17,6 +18,7 @@ mod config_file;
 mod error;
 mod input;
 mod output;
+mod progress;
 
 use clap::Parser;
 

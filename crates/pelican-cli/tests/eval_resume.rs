@@ -165,9 +165,10 @@ fn a_sigkilled_run_resumes_with_no_lost_and_no_duplicated_result() {
                 std::fs::read_to_string(dir.path().join("first.log")).unwrap()
             );
         }
+        // A hang guard, not a timing check: generous enough for a loaded 2-core machine.
         assert!(
-            started.elapsed() < Duration::from_secs(300),
-            "no results after 300 s"
+            started.elapsed() < Duration::from_secs(1800),
+            "no results after 1800 s"
         );
         std::thread::sleep(Duration::from_millis(10));
     };

@@ -145,14 +145,20 @@ mod tests {
     #[tokio::test]
     async fn expired_calls_get_deadline_exceeded() {
         use tower::{Layer, ServiceExt};
-        let started = Instant::now();
+        // A handler that never answers: the only way to a response is the deadline, so the
+        // test checks the behaviour without timing it (no wall-clock bound that load breaks).
+        let never = tower::service_fn(|_request: http::Request<()>| async {
+            std::future::pending::<
+                Result<http::Response<tonic::body::Body>, std::convert::Infallible>,
+            >()
+            .await
+        });
         let response = DeadlineLayer
-            .layer(slow(Duration::from_secs(5)))
+            .layer(never)
             .oneshot(request(Some("50m")))
             .await
             .unwrap();
         assert_eq!(grpc_status(&response), Some("4"));
-        assert!(started.elapsed() < Duration::from_secs(1));
         // In time, or without a deadline, the handler's answer passes through.
         for timeout in [Some("5S"), None] {
             let response = DeadlineLayer

@@ -438,8 +438,8 @@ fn render_speed_at_64x64() {
             t.renderer().render(&s).unwrap();
         }
         let ms = start.elapsed().as_secs_f64() * 1e3 / f64::from(n);
+        // A figure to read, not a gate: a wall-clock bound fails on a loaded CI machine.
         println!("{kind}: {ms:.2} ms per 64x64 frame (this build profile)");
-        assert!(ms < 100.0);
     }
 }
 

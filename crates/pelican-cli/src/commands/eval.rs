@@ -157,9 +157,11 @@ fn announce(id: &str, args: &EvalArgs) {
     );
 }
 
-/// The progress bar on stderr (hidden when stderr is not a terminal).
+/// The progress bar on stderr; where stderr is not a terminal (CI logs) it is hidden and a
+/// plain line is written every 10 s instead ([`crate::progress`]).
 struct Progress {
     bar: indicatif::ProgressBar,
+    heartbeat: crate::progress::Heartbeat,
 }
 
 impl Progress {
@@ -171,7 +173,8 @@ impl Progress {
             )
             .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
         );
-        Self { bar }
+        let heartbeat = crate::progress::heartbeat(&bar, "pelican eval");
+        Self { bar, heartbeat }
     }
 
     fn show(&self, stats: &RunStatistics) {
@@ -188,7 +191,8 @@ impl Progress {
         self.bar.set_message(rates.join("  "));
     }
 
-    fn finish(&self) {
+    fn finish(self) {
+        drop(self.heartbeat);
         self.bar.finish_and_clear();
     }
 }

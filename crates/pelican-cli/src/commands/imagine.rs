@@ -76,6 +76,7 @@ pub fn run(args: ImagineArgs) -> Result<(), CliError> {
         )
         .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
     );
+    let heartbeat = crate::progress::heartbeat(&bar, "pelican imagine");
     let mut predicted: Vec<u8> = Vec::with_capacity(count * f * h * w * 3);
     for i in 0..count {
         let first = rgb
@@ -128,6 +129,7 @@ pub fn run(args: ImagineArgs) -> Result<(), CliError> {
         }
         bar.inc(1);
     }
+    drop(heartbeat);
     bar.finish_and_clear();
 
     // Same tensors as the source, the first `count` episodes, with predicted RGB frames.

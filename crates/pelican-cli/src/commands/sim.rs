@@ -64,6 +64,7 @@ fn generate_cmd(args: SimGenerateArgs) -> Result<(), CliError> {
         )
         .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
     );
+    let heartbeat = crate::progress::heartbeat(&bar, "pelican sim");
     let started = std::time::Instant::now();
     let manifest = generate(&task, &opts, &mut |done, _, successes| {
         bar.set_position(done as u64);
@@ -76,6 +77,7 @@ fn generate_cmd(args: SimGenerateArgs) -> Result<(), CliError> {
         path: args.out.clone(),
         reason: e.to_string(),
     })?;
+    drop(heartbeat);
     bar.finish_and_clear();
     println!(
         "{}",

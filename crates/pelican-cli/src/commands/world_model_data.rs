@@ -212,6 +212,7 @@ pub fn prepare(
         )
         .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
     );
+    let heartbeat = crate::progress::heartbeat(&bar, "pelican world-model data");
     let mut latents = Vec::new();
     let mut action_latents = Vec::new();
     let mut actions = Vec::new();
@@ -224,6 +225,7 @@ pub fn prepare(
         let id = tasks.iter().position(|t| *t == s.instruction).unwrap_or(0) as u32;
         task_ids.extend(std::iter::repeat_n(id, s.rgb.dims()[0]));
     }
+    drop(heartbeat);
     bar.finish_and_clear();
     let cat = |parts: &[Tensor]| Tensor::cat(parts, 0).map_err(|e| model_err(&e));
     let data = LatentDataset::new(
