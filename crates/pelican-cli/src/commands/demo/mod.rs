@@ -8,6 +8,7 @@
 //! Module map: [`world`] (the reference world as the demo uses it), [`policy_eval`],
 //! [`selection`], [`tables`] (statistics and Markdown), [`wire`] (message conversions).
 
+mod diagnostics;
 mod policy_eval;
 mod selection;
 mod tables;
@@ -116,6 +117,7 @@ struct Report<'a> {
     world_model_fidelity: &'a policy_eval::Fidelity,
     action_selection: &'a [tables::SelectionRow],
     test_time_scaling: &'a [tables::ScalingRow],
+    diagnostics: &'a diagnostics::Diagnostics,
     policy_records: &'a [policy_eval::ConditionOutcome],
     selection_records: &'a [selection::SelectionState],
 }
@@ -157,8 +159,24 @@ async fn run_async(args: DemoArgs) -> Result<(), CliError> {
     );
     bar.set_message("policy evaluation");
     let heartbeat = crate::progress::heartbeat(&bar, "pelican demo");
-    let evaluation =
-        policy_eval::run(&mut clients, &world, sizes.conditions, sizes.seed, &bar).await?;
+    // The world model's own resolution, for the diagnostics' round-trip row (known when the
+    // server runs in-process on a models folder).
+    let round_trip = args
+        .server
+        .is_none()
+        .then(|| super::demo_models::DemoModels::find(args.models.as_deref()))
+        .flatten()
+        .and_then(|m| m.world_model_dir())
+        .and_then(|dir| diagnostics::RoundTrip::of_world_model(&dir));
+    let evaluation = policy_eval::run(
+        &mut clients,
+        &world,
+        sizes.conditions,
+        sizes.seed,
+        round_trip.as_ref(),
+        &bar,
+    )
+    .await?;
     bar.set_message("action selection");
     let selection_started = std::time::Instant::now();
     let (states, models) = selection::run(
@@ -172,6 +190,7 @@ async fn run_async(args: DemoArgs) -> Result<(), CliError> {
     )
     .await?;
     let selection_seconds = selection_started.elapsed().as_secs_f64();
+    let diagnostics = diagnostics::measure(&evaluation, &states, round_trip.as_ref());
     drop(heartbeat);
     bar.finish_and_clear();
 
@@ -212,6 +231,7 @@ async fn run_async(args: DemoArgs) -> Result<(), CliError> {
         world_model_fidelity: &evaluation.fidelity,
         action_selection: &selection_rows,
         test_time_scaling: &scaling_rows,
+        diagnostics: &diagnostics,
         policy_records: &evaluation.outcomes,
         selection_records: &states,
     };
@@ -228,6 +248,9 @@ async fn run_async(args: DemoArgs) -> Result<(), CliError> {
             strips: &strips,
         },
     );
+    document
+        .sections
+        .extend(diagnostics::sections(&diagnostics, &evaluation.fidelity));
     document.data = serde_json::to_value(&data).map_err(|e| CliError::Model(e.to_string()))?;
     let mut manifest = pelican_report::Manifest::now();
     // With the server in-process, the demo knows the folders it loaded: name each file's hash.

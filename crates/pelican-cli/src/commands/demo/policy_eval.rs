@@ -28,6 +28,19 @@ pub struct ConditionOutcome {
     pub imagined: ScoreRow,
     /// Scores of the simulator's own video.
     pub real: ScoreRow,
+    /// Scores of the world model's video of another checkpoint's actions from the same
+    /// condition (the shuffled-action control: the outcome no longer follows the actions).
+    pub shuffled: ScoreRow,
+    /// Scores of the simulator's video passed through the world model's own input and output
+    /// resolution (the floor of what its frames can show), when the model has one.
+    pub round_trip: Option<ScoreRow>,
+    /// Distance (px) between the cube's centre in the last predicted frame and in the
+    /// simulator's; absent when the cube is visible in only one of them or in neither.
+    pub cube_error_px: Option<f64>,
+    /// The same for the round trip of the simulator's last frame.
+    pub round_trip_cube_error_px: Option<f64>,
+    /// Whether the cube is visible in the simulator's and in the predicted last frame.
+    pub cube_visible: (bool, bool),
 }
 
 #[derive(Debug, Clone, Default, Serialize)]
@@ -40,6 +53,11 @@ pub struct Fidelity {
     pub copy_first_ssim: f64,
     /// Mean PSNR per frame index (1..F).
     pub psnr_by_frame: Vec<f64>,
+    /// Mean SSIM per frame index (1..F).
+    pub ssim_by_frame: Vec<f64>,
+    /// Copy-the-first-frame PSNR and SSIM per frame index (1..F).
+    pub copy_first_psnr_by_frame: Vec<f64>,
+    pub copy_first_ssim_by_frame: Vec<f64>,
     pub clips: usize,
 }
 
@@ -57,6 +75,8 @@ pub struct PolicyEvaluation {
     /// Ranking of the evaluator's decisions on the simulator's own videos: the evaluator's
     /// share of the error, without the world model's.
     pub ranking_on_simulator_video: v1::RankPoliciesResponse,
+    /// Ranking of the decisions on shuffled-action rollouts (the action control).
+    pub ranking_shuffled: v1::RankPoliciesResponse,
     pub fidelity: Fidelity,
     pub strips: Vec<Strip>,
     pub seconds: f64,
@@ -70,7 +90,8 @@ struct FidelitySums {
     copy_psnr: f64,
     copy_ssim: f64,
     frames: usize,
-    by_frame: Vec<(f64, usize)>,
+    /// Per frame index: (PSNR, SSIM, copy PSNR, copy SSIM, count).
+    by_frame: Vec<(f64, f64, f64, f64, usize)>,
     clips: usize,
 }
 
@@ -78,7 +99,7 @@ impl FidelitySums {
     fn add(&mut self, predicted: &[RgbImage], truth: &[RgbImage]) -> Result<(), CliError> {
         let stats = |e: pelican_stats::StatsError| CliError::Model(format!("image quality: {e}"));
         if self.by_frame.len() < truth.len() {
-            self.by_frame.resize(truth.len(), (0.0, 0));
+            self.by_frame.resize(truth.len(), (0.0, 0.0, 0.0, 0.0, 0));
         }
         for t in 1..truth.len().min(predicted.len()) {
             let (w, h) = (truth[t].width() as usize, truth[t].height() as usize);
@@ -99,11 +120,23 @@ impl FidelitySums {
             self.copy_psnr += copy_psnr;
             self.copy_ssim += copy_ssim;
             self.frames += 1;
-            self.by_frame[t].0 += psnr;
-            self.by_frame[t].1 += 1;
+            let slot = &mut self.by_frame[t];
+            slot.0 += psnr;
+            slot.1 += ssim;
+            slot.2 += copy_psnr;
+            slot.3 += copy_ssim;
+            slot.4 += 1;
         }
         self.clips += 1;
         Ok(())
+    }
+
+    fn per_frame(&self, pick: fn(&(f64, f64, f64, f64, usize)) -> f64) -> Vec<f64> {
+        self.by_frame
+            .iter()
+            .skip(1)
+            .map(|f| pick(f) / f.4.max(1) as f64)
+            .collect()
     }
 
     fn finish(self) -> Fidelity {
@@ -113,12 +146,10 @@ impl FidelitySums {
             ssim: self.ssim / n,
             copy_first_psnr_db: self.copy_psnr / n,
             copy_first_ssim: self.copy_ssim / n,
-            psnr_by_frame: self
-                .by_frame
-                .iter()
-                .skip(1)
-                .map(|(s, k)| s / (*k).max(1) as f64)
-                .collect(),
+            psnr_by_frame: self.per_frame(|f| f.0),
+            ssim_by_frame: self.per_frame(|f| f.1),
+            copy_first_psnr_by_frame: self.per_frame(|f| f.2),
+            copy_first_ssim_by_frame: self.per_frame(|f| f.3),
             clips: self.clips,
         }
     }
@@ -187,11 +218,22 @@ pub async fn imagine(
         .collect()
 }
 
+/// Index of the checkpoint whose actions stand in for checkpoint `k` at condition `c` in the
+/// shuffled-action control: never `k` itself, and over conditions every other checkpoint in
+/// turn, so each checkpoint's shuffled estimate mixes the others' actions.
+pub fn shuffled_source(k: usize, c: usize, policies: usize) -> usize {
+    if policies < 2 {
+        return k;
+    }
+    (k + 1 + c % (policies - 1)) % policies
+}
+
 pub async fn run(
     clients: &mut Clients,
     world: &ReferenceWorld,
     conditions: usize,
     seed: u64,
+    round_trip: Option<&super::diagnostics::RoundTrip>,
     bar: &indicatif::ProgressBar,
 ) -> Result<PolicyEvaluation, CliError> {
     let started = std::time::Instant::now();
@@ -216,7 +258,47 @@ pub async fn run(
             seed ^ condition.seed,
         )
         .await?;
+        let shuffled_trajectories: Vec<Vec<Vec<f64>>> = (0..policies.len())
+            .map(|k| trajectories[shuffled_source(k, c, policies.len())].clone())
+            .collect();
+        let shuffled = imagine(
+            clients,
+            world,
+            &condition.frame,
+            &shuffled_trajectories,
+            seed ^ condition.seed,
+        )
+        .await?;
         let fps = world.fps();
+        let shuffled_scores = score(
+            clients,
+            world,
+            shuffled
+                .iter()
+                .map(|f| wire::video(f.clone(), fps))
+                .collect(),
+        )
+        .await?;
+        let round_trip_frames: Option<Vec<Vec<RgbImage>>> = round_trip.map(|rt| {
+            truths
+                .iter()
+                .map(|t| t.frames.iter().map(|f| rt.apply(f)).collect())
+                .collect()
+        });
+        let round_trip_scores = match &round_trip_frames {
+            Some(videos) => Some(
+                score(
+                    clients,
+                    world,
+                    videos
+                        .iter()
+                        .map(|v| wire::video(v.iter().map(wire::image).collect(), fps))
+                        .collect(),
+                )
+                .await?,
+            ),
+            None => None,
+        };
         let imagined_scores = score(
             clients,
             world,
@@ -246,6 +328,13 @@ pub async fn run(
                 .map(wire::decode_raw)
                 .collect::<Result<Vec<_>, _>>()?;
             fidelity.add(&predicted, &truth.frames)?;
+            let last_truth = truth.frames.last();
+            let truth_cube = last_truth.and_then(super::diagnostics::cube_centre);
+            let predicted_cube = predicted.last().and_then(super::diagnostics::cube_centre);
+            let round_trip_cube = round_trip_frames
+                .as_ref()
+                .and_then(|v| v[k].last())
+                .and_then(super::diagnostics::cube_centre);
             if c < 2 && (k == 0 || k + 1 == policies.len()) {
                 strips.push(Strip {
                     name: format!("condition{c}_{}", policies[k]),
@@ -261,6 +350,11 @@ pub async fn run(
                 true_progress: truth.progress,
                 imagined: ScoreRow::from(&imagined),
                 real: ScoreRow::from(&real),
+                shuffled: ScoreRow::from(&shuffled_scores[k]),
+                round_trip: round_trip_scores.as_ref().map(|s| ScoreRow::from(&s[k])),
+                cube_error_px: super::diagnostics::distance(truth_cube, predicted_cube),
+                round_trip_cube_error_px: super::diagnostics::distance(truth_cube, round_trip_cube),
+                cube_visible: (truth_cube.is_some(), predicted_cube.is_some()),
             });
         }
         bar.inc(1);
@@ -271,10 +365,15 @@ pub async fn run(
     .await?;
     let ranking_on_simulator_video =
         rank(clients, &policies, &outcomes, conditions, seed, |o| &o.real).await?;
+    let ranking_shuffled = rank(clients, &policies, &outcomes, conditions, seed, |o| {
+        &o.shuffled
+    })
+    .await?;
     Ok(PolicyEvaluation {
         outcomes,
         ranking,
         ranking_on_simulator_video,
+        ranking_shuffled,
         fidelity: fidelity.finish(),
         strips,
         seconds: started.elapsed().as_secs_f64(),

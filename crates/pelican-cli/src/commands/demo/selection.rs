@@ -29,6 +29,10 @@ pub struct SelectionState {
     /// ceiling pelican would reach with a perfect world model.
     pub simulator_video_choice: usize,
     pub random_choice: usize,
+    /// The shuffled-action control: slot `i` of the SelectAction call carried candidate
+    /// `i + 1`'s actions (cyclically) while the choice is graded by candidate `i`'s own
+    /// outcome, so a choice that follows the imagined outcome of the actions is at chance.
+    pub shuffled_choice: usize,
     /// Seconds for the SelectAction call, client side.
     pub pelican_seconds: f64,
     /// Choice and seconds for each M of the scaling sweep (first M candidates of the pool).
@@ -152,6 +156,11 @@ pub async fn run(
                 .collect();
         }
         let vlm_direct_choice = vlm_direct(clients, world, &condition, &candidates).await?;
+        let rotated: Vec<Vec<Vec<f64>>> = (0..candidates.len())
+            .map(|i| candidates[(i + 1) % candidates.len()].clone())
+            .collect();
+        let (shuffled_choice, _, _, _) =
+            select(clients, world, &condition.frame, &rotated, request_seed).await?;
         let mut points = Vec::with_capacity(scaling.len());
         for &m in scaling {
             let point = if m == pool {
@@ -182,6 +191,7 @@ pub async fn run(
             vlm_direct_choice,
             simulator_video_choice,
             random_choice: random_index(seed, s, pool),
+            shuffled_choice,
             pelican_seconds,
             scaling: points,
         });
