@@ -83,7 +83,7 @@ pub fn write_tiny_world_model_for(dir: &Path, tasks: &[&str]) {
                 .expect("set");
         }
     }
-    pelican_models::train::save_model(dir, &model).expect("save the model");
+    pelican_train::world_model::save_model(dir, &model).expect("save the model");
     let table = serde_json::to_string(tasks).expect("task table");
     std::fs::write(dir.join(TASKS_FILE), table).expect("tasks.json");
     let videos: Vec<Tensor> = (0..3)

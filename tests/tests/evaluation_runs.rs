@@ -1,6 +1,6 @@
 //! End-to-end: evaluation runs through `Evaluation.{StartEvaluation, GetEvaluation,
 //! WatchEvaluation, CancelEvaluation}` on a server with the tiny world-model checkpoint and the
-//! tiny evaluator fixture, over episode datasets written here in the `pelican-sim/episodes-v1`
+//! tiny evaluator fixture, over episode datasets written here in the episode
 //! format. Checks the stream of progress, the final numbers against a recomputation from the
 //! per-condition store, cancel and resume (same numbers as an uninterrupted run), suites by name,
 //! and every refusal by status code and field.
@@ -70,9 +70,10 @@ fn write_dataset(dir: &Path, policy: usize) {
     .into_iter()
     .map(|(k, v)| (k.to_string(), v))
     .collect();
-    candle_core::safetensors::save(&tensors, dir.join("episodes.safetensors")).unwrap();
+    candle_core::safetensors::save(&tensors, dir.join(pelican_data::episodes::TENSORS_FILE))
+        .unwrap();
     let manifest = format!(
-        r#"{{"format": "pelican-sim/episodes-v1",
+        r#"{{"format": "{format}",
             "task": {{"name": "pick", "instruction": "{instruction}",
                       "checklist": {{"success": ["the cube is lifted"], "failure": ["the cube falls"]}}}},
             "robot": "franka_panda", "camera": "tabletop",
@@ -80,10 +81,11 @@ fn write_dataset(dir: &Path, policy: usize) {
                              "T_cam": [0,-1,0,0, 0,0,-1,0.5, 1,0,0,1.8, 0,0,0,1]}},
             "width": {SIZE}, "height": {SIZE}, "frames": {ROWS}, "fps": 4.0, "split": "test",
             "policies": ["{name}"], "episodes": {n}}}"#,
+        format = pelican_data::episodes::FORMAT,
         instruction = TASKS[0],
         name = POLICIES[policy],
     );
-    std::fs::write(dir.join("manifest.json"), manifest).unwrap();
+    std::fs::write(dir.join(pelican_data::episodes::MANIFEST_FILE), manifest).unwrap();
 }
 
 fn suite_text(data: &Path, gates: &str) -> String {

@@ -22,6 +22,9 @@ pub enum CliError {
     Engine(#[from] pelican_engine::EngineError),
     #[error(transparent)]
     Stats(#[from] pelican_stats::StatsError),
+    /// A dataset folder is missing or does not follow its format.
+    #[error(transparent)]
+    Data(#[from] pelican_data::DataError),
     #[error(transparent)]
     Server(#[from] pelican_server::ServerError),
     #[error("cannot listen on {addr}: {source}")]

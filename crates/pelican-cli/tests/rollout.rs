@@ -27,7 +27,7 @@ fn write_checkpoint(dir: &Path) {
             var.set(&(var.as_tensor() + noise).unwrap()).unwrap();
         }
     }
-    pelican_models::train::save_model(dir, &model).unwrap();
+    pelican_train::world_model::save_model(dir, &model).unwrap();
     std::fs::write(
         dir.join("tasks.json"),
         r#"["pick up the cube", "open the drawer", "push the block"]"#,

@@ -1,5 +1,5 @@
 //! `pelican sim generate` and `pelican sim policies` run as the built binary: the dataset
-//! folder follows pelican-sim's FORMAT.md and reads back with `EpisodeDataset::load`.
+//! folder follows the episode format (`pelican_data::episodes`) and reads back with `EpisodeDataset::load`.
 
 use std::path::Path;
 use std::process::Command;
@@ -43,7 +43,7 @@ fn generate_writes_the_episode_dataset() {
 
     let manifest: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(out.join("manifest.json")).unwrap()).unwrap();
-    assert_eq!(manifest["format"], "pelican-sim/episodes-v1");
+    assert_eq!(manifest["format"], pelican_data::episodes::FORMAT);
     assert_eq!(manifest["task"]["name"], "pick_place");
     assert_eq!(
         manifest["task"]["instruction"],
@@ -115,7 +115,7 @@ fn generate_one_policy_at_another_resolution() {
     let ds = pelican_sim::EpisodeDataset::load(&out).unwrap();
     assert_eq!((ds.width, ds.height), (32, 48));
     assert_eq!(ds.manifest.policies, vec!["ckpt_5".to_string()]);
-    assert_eq!(ds.manifest.camera_spec.width, 32);
+    assert_eq!(ds.manifest.camera_spec.as_ref().unwrap()["width"], 32);
 }
 
 #[test]

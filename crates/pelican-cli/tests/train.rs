@@ -4,8 +4,10 @@
 use std::process::Command;
 
 use candle_core::{Device, Tensor};
-use pelican_models::train::{LatentDataset, Stage, TrainConfig, WorldModelTrainSpec, load_model};
 use pelican_models::world_model::DitConfig;
+use pelican_train::world_model::{
+    LatentDataset, Stage, TrainConfig, WorldModelTrainSpec, load_model,
+};
 
 fn stage(stage: Stage, steps: u64) -> TrainConfig {
     let mut c = TrainConfig::new(stage, steps);

@@ -7,7 +7,7 @@ use std::process::{Command, Output};
 
 use candle_core::{DType, Device};
 use pelican_models::evaluator::{Evaluator, EvaluatorConfig, LoraAdapter};
-use pelican_models::train::evaluator::{EvaluatorTrainConfig, ModelSpec, synthetic_set};
+use pelican_train::evaluator::{EvaluatorTrainConfig, ModelSpec, synthetic_set};
 
 fn pelican(args: &[&str], paths: &[(&str, &Path)]) -> Output {
     let mut cmd = Command::new(env!("CARGO_BIN_EXE_pelican"));

@@ -8,7 +8,7 @@
 //!
 //! ```text
 //! DIR/
-//!   config.json           DitConfig (pelican_models::train::checkpoint)
+//!   config.json           DitConfig (pelican_models::world_model::checkpoint)
 //!   model.safetensors     trainable parameters
 //!   buffers.safetensors   MoE selection biases
 //!   tasks.json            ["instruction of task 0", ...]: one entry per task of a task-table
@@ -425,7 +425,7 @@ impl WorldModelHandle {
     /// Loads the checkpoint and its tokenizer (f32 on CPU) and starts the model thread.
     pub fn load(dir: &Path, queue: &WorldModelQueueConfig) -> Result<Self, EngineError> {
         let device = Device::Cpu;
-        let model = pelican_models::train::load_model(dir, &device, false)
+        let model = pelican_models::world_model::checkpoint::load_model(dir, &device, false)
             .map_err(|e| unavailable(dir, e))?;
         let tokenizer_dir: PathBuf = dir.join(TOKENIZER_DIR);
         let tokenizer =

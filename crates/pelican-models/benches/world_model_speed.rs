@@ -4,8 +4,9 @@
 //! of 8 x 8 tokens). Measures, in one process:
 //! 1. the 35-step bidirectional Euler sampler (baseline) vs the 4-step causal student with the
 //!    KV cache, for the same clip, one candidate;
-//! 2. the causal student's latency for M = 1, 2, 4, 8, 10 candidates sharing the first frame;
-//! 3. the time of one training step (batch 4) of each stage, for planning training runs.
+//! 2. the causal student's latency for M = 1, 2, 4, 8, 10 candidates sharing the first frame.
+//!
+//! The time of one training step of each stage is `pelican-train`'s `world_model_train_speed`.
 //!
 //! Run: `cargo bench -p pelican-models --no-default-features --features world-model --bench
 //! world_model_speed`.
@@ -143,65 +144,6 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             t / m as f64,
             t / base
         );
-    }
-    train_steps(&cfg, t_lat, h, w)?;
-    Ok(())
-}
-
-/// Median time of one optimisation step (batch 4) of each training stage.
-fn train_steps(
-    cfg: &DitConfig,
-    t_lat: usize,
-    h: usize,
-    w: usize,
-) -> Result<(), Box<dyn std::error::Error>> {
-    use pelican_models::train::{LatentDataset, Stage, TrainConfig, Trainer};
-    let dev = Device::Cpu;
-    let a = cfg.action.as_ref().map_or(28, |x| x.action_dim);
-    let mut rng = ChaCha8Rng::seed_from_u64(5);
-    let n = 8;
-    let c = cfg.latent_channels;
-    let data = LatentDataset::new(
-        randn(&mut rng, &[n, c, t_lat, h, w], &dev)?,
-        Some(randn(&mut rng, &[n, 1 + 4 * (t_lat - 1), a], &dev)?),
-        Some(randn(&mut rng, &[n, c, t_lat, h, w], &dev)?),
-        vec![0; n],
-    )?;
-    println!(
-        "training step, batch 4 ({} tokens per clip):",
-        t_lat * h * w
-    );
-    for stage in [
-        Stage::FlowMatching,
-        Stage::TeacherForcing,
-        Stage::OdeDistillation {
-            pairs: 4,
-            teacher_substeps: 2,
-        },
-    ] {
-        let dir = std::env::temp_dir().join(format!(
-            "pelican-wm-bench-{}-{}",
-            std::process::id(),
-            stage.name()
-        ));
-        let _ = std::fs::remove_dir_all(&dir);
-        let mut tc = TrainConfig::new(stage.clone(), 4);
-        tc.checkpoint_every = 0;
-        let mut trainer = Trainer::new(cfg, tc, &dir, None, &dev)?;
-        trainer.train_step(&data)?; // warm-up (and, for ODE distillation, pair generation)
-        let mut times = Vec::new();
-        for _ in 0..REPEATS {
-            let start = Instant::now();
-            trainer.train_step(&data)?;
-            times.push(start.elapsed().as_secs_f64());
-        }
-        println!(
-            "  {:16}: {:.2} s per step ({:.2} median)",
-            stage.name(),
-            fastest(&times),
-            median(times.clone())
-        );
-        let _ = std::fs::remove_dir_all(&dir);
     }
     Ok(())
 }

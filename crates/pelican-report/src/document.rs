@@ -4,18 +4,8 @@
 
 use serde::{Deserialize, Serialize};
 
-/// A closed interval `[lower, upper]` (a Wilson or bootstrap interval).
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-pub struct Interval {
-    pub lower: f64,
-    pub upper: f64,
-}
-
-impl Interval {
-    pub fn new(lower: f64, upper: f64) -> Self {
-        Self { lower, upper }
-    }
-}
+/// A closed interval `[lower, upper]` (the one type the statistics produce).
+pub use pelican_data::Interval;
 
 /// A whole report.
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]

@@ -42,14 +42,9 @@ pub enum SimError {
         /// The underlying error.
         source: std::io::Error,
     },
-    /// A dataset on disk does not follow FORMAT.md.
-    #[error("dataset {path}: {message}")]
-    Dataset {
-        /// The file.
-        path: PathBuf,
-        /// What is wrong.
-        message: String,
-    },
+    /// The dataset layer refused (a folder that already holds a dataset, a damaged file).
+    #[error(transparent)]
+    Dataset(#[from] pelican_data::DataError),
 }
 
 /// Result alias of the crate.
@@ -59,12 +54,5 @@ pub(crate) fn invalid(field: &'static str, message: impl Into<String>) -> SimErr
     SimError::InvalidArgument {
         field,
         message: message.into(),
-    }
-}
-
-pub(crate) fn io_error(path: &std::path::Path) -> impl FnOnce(std::io::Error) -> SimError + '_ {
-    move |source| SimError::Io {
-        path: path.to_path_buf(),
-        source,
     }
 }

@@ -1,10 +1,11 @@
-//! pelican-sim: the built-in reference tabletop world (DESIGN.md, `crates/pelican-sim`).
+//! pelican-sim: the built-in reference tabletop world (docs/ARCHITECTURE.md, "Crates").
 //!
 //! Ground truth for the demo suites: tasks with seeded initial conditions, a kinematic robot
 //! with kinematic grasping, a ray-cast renderer through the registry's `tabletop` camera, task
 //! checkers with five-level progress, scripted policies (five checkpoints of graded quality, a
 //! stochastic candidate sampler for Best-of-N and an oracle), episode execution and the
-//! episode dataset (FORMAT.md) that the world model and the evaluator train on.
+//! episode datasets (the format is owned and documented by `pelican_data::episodes`)
+//! that the world model and the evaluator train on.
 //!
 //! Module map:
 //! - [`error`]: the crate's one error enum.
@@ -17,7 +18,7 @@
 //! - [`policy`]: scripted IK policies, [`PolicyParams`], [`checkpoints`],
 //!   [`CandidateSampler`] and [`oracle`].
 //! - [`episode`]: [`execute`] (any chunk from any state) and [`run_episode`] ([`Episode`]).
-//! - [`dataset`]: the `pelican-sim/episodes-v1` writer and [`EpisodeDataset`] reader.
+//! - [`dataset`]: [`generate`], episodes rolled out and written through `pelican-data`.
 //!
 //! Typical use (what `pelican demo` does to act as the robot for a chosen chunk):
 //! `let task = Task::bundled(TaskKind::parse("pick_place")?)?;`

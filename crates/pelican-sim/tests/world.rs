@@ -549,7 +549,7 @@ fn dataset_round_trip() {
     })
     .unwrap();
     assert_eq!(calls, 9);
-    assert_eq!(manifest.seeds, [1_000_005, 1_000_014]);
+    assert_eq!(manifest.seeds, Some([1_000_005, 1_000_014]));
     assert_eq!(manifest.policies.len(), 7);
     let ds = EpisodeDataset::load(&out).unwrap();
     assert_eq!(ds.manifest, manifest);

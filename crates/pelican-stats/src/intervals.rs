@@ -1,20 +1,13 @@
 //! Confidence intervals for success rates (report Sec. 4.6: every success rate is reported
 //! with its uncertainty) and the percentile rule the bootstrap uses.
 
-use serde::Serialize;
 use statrs::distribution::{ContinuousCDF, Normal};
 
 use crate::error::StatsError;
 use crate::validation::open_unit;
 
-/// A closed interval `[lower, upper]`.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
-pub struct Interval {
-    /// Lower end.
-    pub lower: f64,
-    /// Upper end.
-    pub upper: f64,
-}
+/// A closed interval `[lower, upper]` (shared with the reports and the API).
+pub use pelican_data::Interval;
 
 /// Two-sided standard-normal critical value `z` with `P(|Z| <= z) = confidence`.
 pub(crate) fn normal_critical_value(confidence: f64) -> f64 {

@@ -1,9 +1,18 @@
 //! Training of pelican's models in candle. `pelican-models` holds inference only; everything
-//! that changes weights lives here (docs/ARCHITECTURE.md, "Crates").
+//! that changes weights lives here (docs/ARCHITECTURE.md, "Crates"). Graph: this crate ->
+//! (`pelican-models`, `pelican-data`); nothing below the CLI depends on it.
 //!
 //! Module map:
+//! - `world_model`: the latent DiT's trainer (flow matching, teacher forcing, ODE
+//!   distillation; report Sec. 3.1, 3.4), its AdamW, EMA, checkpoint saving and the
+//!   pre-encoded latent clips.
+//! - `evaluator`: the Qwen3-VL evaluator's trainer (report Sec. 4.1): model spec, episode
+//!   clips and corrupted negatives, trainable parameters, optimiser schedule, step loop.
 //! - `pixel`: the pixel-space convolutional world model's trainer (one-step regression on
 //!   simulator transitions, weighted on what moves, noise on the conditioning frame).
+//! - `seeded_init`: seeded initialisation of candle variables (same seed, same weights).
 
+pub mod evaluator;
 pub mod pixel;
 pub mod seeded_init;
+pub mod world_model;

@@ -20,11 +20,12 @@ use candle_core::{Device, Tensor, Var};
 use candle_nn::VarMap;
 use pelican_models::pixel::frames::{joint_features, pool_frame};
 use pelican_models::pixel::{PixelConfig, PixelUnet};
-use pelican_models::train::{AdamW, AdamWConfig};
 use pelican_models::world_model::error::{Result, WorldModelError};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
+
+use crate::world_model::{AdamW, AdamWConfig};
 
 /// Settings of a training run (`pelican train world-model --backbone pixel --config F`).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]

@@ -7,7 +7,6 @@ use pelican_engine::evaluator::{
     EvaluatorHandle, EvaluatorPaths, EvaluatorQueueConfig, ScoreInput, ValidScoreRollouts,
 };
 use pelican_models::evaluator::{Checklist, RgbFrame, forward_io};
-use serde::Deserialize;
 
 use crate::cli::{EvaluatorCommand, EvaluatorForwardArgs, EvaluatorScoreArgs};
 use crate::error::CliError;
@@ -44,27 +43,14 @@ fn forward(args: EvaluatorForwardArgs) -> Result<(), CliError> {
     Ok(())
 }
 
-#[derive(Debug, Deserialize)]
-#[serde(deny_unknown_fields)]
-struct ChecklistJson {
-    #[serde(default)]
-    success_criteria: Vec<String>,
-    #[serde(default)]
-    failure_modes: Vec<String>,
-}
-
 fn read_checklist(path: &Path) -> Result<Checklist, CliError> {
     let text = std::fs::read_to_string(path).map_err(|source| CliError::Read {
         path: path.to_path_buf(),
         source,
     })?;
-    let json: ChecklistJson = serde_json::from_str(&text).map_err(|e| CliError::Input {
+    serde_json::from_str(&text).map_err(|e| CliError::Input {
         path: path.to_path_buf(),
         reason: format!(r#"expected {{"success_criteria":[..],"failure_modes":[..]}}: {e}"#),
-    })?;
-    Ok(Checklist {
-        success: json.success_criteria,
-        failure: json.failure_modes,
     })
 }
 

@@ -1,5 +1,5 @@
 //! `pelican imagine`: world-model rollouts of a simulator episode folder, written as a new
-//! episode folder in the same format (`pelican-sim/episodes-v1`) whose RGB frames are the
+//! episode folder in the same format (`pelican_data::episodes`) whose RGB frames are the
 //! world model's predictions of each episode's own actions from its first frame, and whose
 //! labels are the simulator's for those actions. This is the evaluator's LoRA data of report
 //! Sec. 4.1: generated videos labelled by executing the same actions in the simulator.
@@ -29,25 +29,20 @@ fn model(e: impl std::fmt::Display) -> CliError {
 }
 
 pub fn run(args: ImagineArgs) -> Result<(), CliError> {
-    let manifest_path = args.episodes.join("manifest.json");
-    let text = std::fs::read_to_string(&manifest_path).map_err(|source| CliError::Read {
-        path: manifest_path.clone(),
-        source,
-    })?;
-    let mut manifest: serde_json::Value =
-        serde_json::from_str(&text).map_err(|e| input(&manifest_path, e))?;
-    let instruction = manifest["task"]["instruction"]
-        .as_str()
-        .ok_or_else(|| input(&manifest_path, "task.instruction missing"))?
-        .to_string();
-    let robot = manifest["robot"]
-        .as_str()
-        .ok_or_else(|| input(&manifest_path, "robot missing"))?
-        .to_string();
-    let camera: CameraSpec = serde_json::from_value(manifest["camera_spec"].clone())
-        .map_err(|e| input(&manifest_path, format!("camera_spec: {e}")))?;
+    let mut manifest = pelican_data::read_manifest(&args.episodes)?;
+    let manifest_path = args.episodes.join(pelican_data::episodes::MANIFEST_FILE);
+    let instruction = manifest.task.instruction.clone();
+    let robot = manifest.robot.clone();
+    let camera: CameraSpec = manifest
+        .camera_spec
+        .clone()
+        .ok_or_else(|| input(&manifest_path, "camera_spec missing"))
+        .and_then(|v| {
+            serde_json::from_value(v)
+                .map_err(|e| input(&manifest_path, format!("camera_spec: {e}")))
+        })?;
 
-    let data_path = args.episodes.join("episodes.safetensors");
+    let data_path = args.episodes.join(pelican_data::episodes::TENSORS_FILE);
     let mut tensors = candle_core::safetensors::load(&data_path, &Device::Cpu)
         .map_err(|e| input(&data_path, e))?;
     let rgb = tensors
@@ -145,25 +140,20 @@ pub fn run(args: ImagineArgs) -> Result<(), CliError> {
         path: args.out.clone(),
         source,
     })?;
-    let out_data = args.out.join("episodes.safetensors");
+    let out_data = args.out.join(pelican_data::episodes::TENSORS_FILE);
     candle_core::safetensors::save(&out, &out_data).map_err(model)?;
-    manifest["episodes"] = count.into();
-    manifest["source"] = serde_json::json!({
-        "kind": "world-model rollouts of the episodes' own actions, labelled by the simulator",
-        "episodes": args.episodes.display().to_string(),
-        "world_model": args.world_model.display().to_string(),
-        "world_model_sha256": handle.versions().first().map(|v| v.sha256.clone()),
-        "seed": args.seed,
-    });
-    let manifest_out = args.out.join("manifest.json");
-    std::fs::write(
-        &manifest_out,
-        serde_json::to_string_pretty(&manifest).map_err(model)?,
-    )
-    .map_err(|source| CliError::Read {
-        path: manifest_out,
-        source,
-    })?;
+    manifest.episodes = count;
+    manifest.extra.insert(
+        "source".into(),
+        serde_json::json!({
+            "kind": "world-model rollouts of the episodes' own actions, labelled by the simulator",
+            "episodes": args.episodes.display().to_string(),
+            "world_model": args.world_model.display().to_string(),
+            "world_model_sha256": handle.versions().first().map(|v| v.sha256.clone()),
+            "seed": args.seed,
+        }),
+    );
+    pelican_data::episodes::write_manifest(&args.out, &manifest)?;
     println!(
         "{}",
         serde_json::json!({ "episodes": count, "out": args.out.display().to_string() })

@@ -1,7 +1,7 @@
 //! `pelican sim`: the built-in reference world (crates/pelican-sim).
 //!
-//! - `pelican sim generate` writes an episode dataset (FORMAT.md of pelican-sim, format
-//!   `pelican-sim/episodes-v1`) with a progress bar and prints a JSON summary.
+//! - `pelican sim generate` writes an episode dataset (the format documented in
+//!   `pelican_data::episodes`) with a progress bar and prints a JSON summary.
 //! - `pelican sim policies` measures every named policy's true success rate on a split and
 //!   prints it as JSON (the ground truth the demo's estimates are compared with).
 

@@ -7,12 +7,12 @@
 //! ending with a JSON summary whose validation metrics come from `pelican_stats`.
 
 use candle_core::Device;
-use pelican_models::train::evaluator::{
+use pelican_models::world_model::{DitConfig, TextSource};
+use pelican_train::evaluator::{
     EpisodeSet, EvaluatorStage, EvaluatorTrainConfig, EvaluatorTrainer, TrainError,
     ValidationReport,
 };
-use pelican_models::train::{LatentDataset, WorldModelTrainSpec, train_world_model};
-use pelican_models::world_model::{DitConfig, TextSource};
+use pelican_train::world_model::{LatentDataset, WorldModelTrainSpec, train_world_model};
 
 use super::world_model_data;
 use crate::cli::{EvaluatorStageArg, TrainCommand, TrainEvaluatorArgs, TrainWorldModelArgs};

@@ -1,8 +1,8 @@
 //! Simulator episodes -> world-model training data: fit the patch tokenizer on the episodes'
 //! RGB and action videos, encode every clip once into latents, and record the task table.
 //!
-//! Reads the episode format `pelican-sim/episodes-v1` (`crates/pelican-sim/FORMAT.md`):
-//! `manifest.json` (the task instruction) and `episodes.safetensors` (`rgb` and `action_video`
+//! Reads episode datasets (`pelican_data::episodes`): `manifest.json` (the task
+//! instruction) and `episodes.safetensors` (`rgb` and `action_video`
 //! u8 `[N, F, H, W, 3]`, `unified` f32 `[N, F, 28]`). Preparation is skipped when its outputs
 //! already exist, so rerunning a training command resumes instead of re-encoding.
 
@@ -11,7 +11,7 @@ use std::path::{Path, PathBuf};
 use candle_core::{DType, Device, Tensor};
 use pelican_models::tokenizer::patch::PatchTokenizerConfig;
 use pelican_models::tokenizer::{PatchTokenizer, VideoTokenizer};
-use pelican_models::train::LatentDataset;
+use pelican_train::world_model::LatentDataset;
 
 use crate::error::CliError;
 
@@ -48,33 +48,17 @@ fn input(path: &Path, reason: impl std::fmt::Display) -> CliError {
 }
 
 fn load_episodes(dir: &Path) -> Result<Episodes, CliError> {
-    let manifest_path = dir.join("manifest.json");
-    let text = std::fs::read_to_string(&manifest_path).map_err(|source| CliError::Read {
-        path: manifest_path.clone(),
-        source,
-    })?;
-    let manifest: serde_json::Value =
-        serde_json::from_str(&text).map_err(|e| input(&manifest_path, e))?;
-    if manifest["format"] != "pelican-sim/episodes-v1" {
-        return Err(input(
-            &manifest_path,
-            format!(
-                "format must be \"pelican-sim/episodes-v1\", got {}",
-                manifest["format"]
-            ),
-        ));
-    }
-    let instruction = manifest["task"]["instruction"]
-        .as_str()
+    let manifest = pelican_data::read_manifest(dir)?;
+    let manifest_path = dir.join(pelican_data::episodes::MANIFEST_FILE);
+    let instruction = Some(manifest.task.instruction)
         .filter(|s| !s.is_empty())
         .ok_or_else(|| {
             input(
                 &manifest_path,
                 "task.instruction must be a non-empty string",
             )
-        })?
-        .to_string();
-    let path = dir.join("episodes.safetensors");
+        })?;
+    let path = dir.join(pelican_data::episodes::TENSORS_FILE);
     let mut tensors =
         candle_core::safetensors::load(&path, &Device::Cpu).map_err(|e| input(&path, e))?;
     let mut take = |name: &str| {

@@ -3,8 +3,8 @@
 //! against the suite's gates.
 //!
 //! Module map:
-//! - [`dataset`]: reader of `pelican-sim/episodes-v1` episode folders (initial frames, joint
-//!   rows, ground truth), by byte range.
+//! - `fixtures` (tests only): hand-written episode datasets; the format and its readers are
+//!   `pelican_data::episodes`.
 //! - [`plan`]: suite -> [`plan::RunPlan`] of checked [`plan::ValidCondition`] work items
 //!   (matched-action protocol: condition c is the same initial condition for every policy).
 //! - [`judge`]: [`judge::ConditionJudge`], what a run needs per item, and [`judge::ModelJudge`]
@@ -18,7 +18,8 @@
 //!   CLI.
 //! - [`report`]: a run as a `pelican_report::Report` and manifest.
 
-pub mod dataset;
+#[cfg(test)]
+mod fixtures;
 pub mod gates;
 pub mod judge;
 pub mod manager;

@@ -11,13 +11,16 @@
 use std::sync::Arc;
 
 use image::RgbImage;
+use pelican_data::episodes::{
+    Manifest as DatasetManifest, SelectedEpisode as Episode, Selection, load_selected,
+    read_manifest,
+};
 use pelican_embodiment::CameraSpec;
 use pelican_models::evaluator::{Checklist, RgbFrame};
 
 use crate::embodiment::{CameraInput, Embodiments, Layout, TrajectoryInput};
 use crate::error::EngineError;
 use crate::evaluator::{ScoreInput, ValidScoreRollouts};
-use crate::runs::dataset::{self, DatasetManifest, Episode, Selection};
 use crate::suite::{SuitePolicy, ValidSuite};
 use crate::validation::{FieldPath, ValidationError};
 use crate::world_model::{RolloutsInput, ValidGenerateRollouts};
@@ -278,7 +281,7 @@ fn load_dataset(
     field: &FieldPath,
 ) -> Result<LoadedDataset, ValidationError> {
     let dir = &policy.episodes[j];
-    let manifest = dataset::read_manifest(dir).map_err(|e| field.error(e.to_string()))?;
+    let manifest = read_manifest(dir).map_err(|e| field.error(e.to_string()))?;
     if manifest.robot != suite.robot() {
         return Err(FieldPath::root("robot").error(format!(
             "is `{}`, but {} was recorded with `{}`",
@@ -313,7 +316,7 @@ fn load_dataset(
                 )));
         }
     };
-    let loaded = dataset::load(
+    let loaded = load_selected(
         dir,
         Selection {
             policy: selected,

@@ -14,7 +14,7 @@ use crate::embodiment::Embodiments;
 use crate::error::EngineError;
 use crate::model_version::ModelVersion;
 use crate::run_store::{NewRun, RunStore, StoredResult};
-use crate::runs::dataset::tests::{TestEpisode, panda_rows, write_dataset};
+use crate::runs::fixtures::{TestEpisode, panda_rows, write_dataset};
 use crate::runs::judge::{ConditionJudge, JudgedOutcome};
 use crate::runs::plan::{RunPlan, ValidCondition};
 use crate::runs::runner::{Finish, RunnerOptions, execute};

@@ -15,12 +15,9 @@ use super::lora::{LoraAdapter, LoraReport};
 use super::model::{ModelInputs, Qwen3VlModel};
 use super::processor::{Content, Message, Part, ProcessedPrompt, Qwen3VlProcessor, VideoClip};
 
-/// Success and failure criteria shown to the evaluator.
-#[derive(Debug, Clone, Default, PartialEq, Eq, Serialize, Deserialize)]
-pub struct Checklist {
-    pub success: Vec<String>,
-    pub failure: Vec<String>,
-}
+/// Success and failure criteria shown to the evaluator (the one type shared with the
+/// datasets and the engine).
+pub use pelican_data::Checklist;
 
 /// Evaluator settings.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

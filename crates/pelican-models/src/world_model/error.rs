@@ -33,7 +33,7 @@ pub enum WorldModelError {
 pub type Result<T> = std::result::Result<T, WorldModelError>;
 
 /// Shorthand for an input-validation error.
-pub(crate) fn input_err(field: &'static str, reason: impl Into<String>) -> WorldModelError {
+pub fn input_err(field: &'static str, reason: impl Into<String>) -> WorldModelError {
     WorldModelError::Input {
         field,
         reason: reason.into(),
@@ -41,7 +41,7 @@ pub(crate) fn input_err(field: &'static str, reason: impl Into<String>) -> World
 }
 
 /// Shorthand for a config-validation error.
-pub(crate) fn config_err(field: &'static str, reason: impl Into<String>) -> WorldModelError {
+pub fn config_err(field: &'static str, reason: impl Into<String>) -> WorldModelError {
     WorldModelError::Config {
         field,
         reason: reason.into(),

@@ -13,6 +13,7 @@
 //! - `kv_cache`: per-layer cache of committed chunks with a rolling window.
 //! - `model`: the full forward over frame slots (bidirectional, masked, cached).
 //! - `flow`: flow-matching path, loss, timestep sampling, Euler sampler with shift.
+//! - `checkpoint`: reading a checkpoint folder (`load_model`).
 //! - `causal`: block-causal and teacher-forcing layouts, 4-step streaming student.
 //! - `rollout`: batched multi-candidate rollouts for the engine.
 //! - `error`: the layer's error type.
@@ -20,6 +21,7 @@
 pub mod action;
 pub mod block;
 pub mod causal;
+pub mod checkpoint;
 pub mod config;
 pub mod context;
 pub mod counts;
@@ -33,6 +35,7 @@ pub mod params;
 pub mod rollout;
 pub mod rope3d;
 
+pub use checkpoint::load_model;
 pub use config::{ActionConfig, ContextConfig, DitConfig, MoeConfig, TextSource};
 pub use counts::{ParamCount, ParamReport, parameter_report};
 pub use error::{Result, WorldModelError};

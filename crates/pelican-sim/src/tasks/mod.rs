@@ -162,14 +162,7 @@ impl std::fmt::Display for TaskKind {
     }
 }
 
-/// Success criteria and failure modes of a task.
-#[derive(Debug, Clone, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
-pub struct Checklist {
-    /// What a successful episode shows.
-    pub success: Vec<String>,
-    /// What failed episodes typically show.
-    pub failure: Vec<String>,
-}
+pub use pelican_data::Checklist;
 
 /// Result of checking a final state.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]

@@ -4,7 +4,7 @@
 //! `EvaluatorHeads::load`).
 //!
 //! The model itself is rebuilt from these tensors at every step
-//! ([`crate::evaluator::Qwen3VlModel::from_weights`]): its linear layers keep transposed
+//! ([`pelican_models::evaluator::Qwen3VlModel::from_weights`]): its linear layers keep transposed
 //! copies of their weights, so a model built before an update would not see it. With `Var`s
 //! in the weight map gradients flow into them; LoRA weights enter as `W + s B A`, the very
 //! expression `LoraAdapter::merge_into` evaluates at load time, so training and serving run
@@ -20,9 +20,9 @@ use serde_json::json;
 use super::error::{Result, ckpt_err, config_err, io_err};
 use super::io;
 use super::spec::{named_rng, normal};
-use crate::evaluator::heads::PROGRESS_LEVELS;
-use crate::evaluator::layers::Weights;
-use crate::evaluator::{EvaluatorHeads, LoraAdapter, Qwen3VlConfig};
+use pelican_models::evaluator::heads::PROGRESS_LEVELS;
+use pelican_models::evaluator::layers::Weights;
+use pelican_models::evaluator::{EvaluatorHeads, LoraAdapter, Qwen3VlConfig};
 
 /// The text-tower projections a LoRA adapter patches (peft `target_modules`, sorted as peft
 /// writes them).

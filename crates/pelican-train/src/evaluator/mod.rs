@@ -4,7 +4,7 @@
 //!
 //! Module map:
 //! - `spec`: the model size, its transformers `config.json`, processor files, random init.
-//! - `data`: `pelican-sim/episodes-v1` datasets and the corrupted (valid = 0) clips.
+//! - `data`: episode datasets (`pelican_data::episodes`) and the corrupted (valid = 0) clips.
 //! - `params`: trainable weights (full or LoRA) and heads, saved as transformers / peft do.
 //! - `optim`: AdamW with warmup + cosine decay and resumable moments.
 //! - `trainer`: batches, loss, the step loop, checkpoints, validation.

@@ -4,7 +4,7 @@
 //! labelled by the simulator).
 //!
 //! Every clip is turned into model input by [`build_prompt`] and run through
-//! [`batch_last_hidden`], the functions the serving [`crate::evaluator::Evaluator`] scores
+//! [`batch_last_hidden`], the functions the serving [`pelican_models::evaluator::Evaluator`] scores
 //! with, so training sees exactly what serving sees (16 uniformly sampled frames, the
 //! instruction + checklist prompt, the chat template, the shared-prefix batched forward, the
 //! last prompt token's final hidden state).
@@ -34,11 +34,11 @@ use super::error::{Result, ckpt_err, config_err, io_err};
 use super::optim::{AdamW, ScheduleConfig};
 use super::params::{HeadVars, ModelParams, check_adapter};
 use super::spec::{ModelSpec, init_weights};
-use crate::evaluator::heads::PROGRESS_LEVELS;
-use crate::evaluator::model::read_checkpoint;
-use crate::evaluator::processor::ProcessedPrompt;
-use crate::evaluator::scoring::{batch_hidden, batch_last_hidden, build_prompt};
-use crate::evaluator::{
+use pelican_models::evaluator::heads::PROGRESS_LEVELS;
+use pelican_models::evaluator::model::read_checkpoint;
+use pelican_models::evaluator::processor::ProcessedPrompt;
+use pelican_models::evaluator::scoring::{batch_hidden, batch_last_hidden, build_prompt};
+use pelican_models::evaluator::{
     EvaluatorConfig, HeadOutputs, Qwen3VlConfig, Qwen3VlModel, Qwen3VlProcessor,
 };
 
@@ -563,7 +563,7 @@ impl EvaluatorTrainer {
     pub fn prompt(
         &self,
         set: &EpisodeSet,
-        frames: &[crate::evaluator::RgbFrame],
+        frames: &[pelican_models::evaluator::RgbFrame],
     ) -> Result<ProcessedPrompt> {
         Ok(build_prompt(
             &self.processor,

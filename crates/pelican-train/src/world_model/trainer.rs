@@ -21,14 +21,14 @@ use super::checkpoint::{self, EMA_FILE, OPTIMIZER_FILE, STATE_FILE};
 use super::data::LatentDataset;
 use super::ema::Ema;
 use super::optim::{AdamW, AdamWConfig};
-use crate::world_model::causal::{
+use pelican_models::world_model::causal::{
     ChunkSolver, StreamHooks, generate_streaming, ode_grid_through, prefill, student_sigmas,
     teacher_forcing_batch,
 };
-use crate::world_model::error::{Result, WorldModelError, config_err, input_err};
-use crate::world_model::flow::{flow_batch, flow_loss, randn, sample_training_sigma};
-use crate::world_model::moe::routed_ramp;
-use crate::world_model::{
+use pelican_models::world_model::error::{Result, WorldModelError, config_err, input_err};
+use pelican_models::world_model::flow::{flow_batch, flow_loss, randn, sample_training_sigma};
+use pelican_models::world_model::moe::routed_ramp;
+use pelican_models::world_model::{
     ActionConditions, DitConfig, DitInput, KvCache, ModelAttention, Params, TextInput, WorldModel,
 };
 
@@ -318,7 +318,7 @@ impl Trainer {
         &self,
         inp: &DitInput<'_>,
         mask: Option<&Tensor>,
-    ) -> Result<crate::world_model::DitOutput> {
+    ) -> Result<pelican_models::world_model::DitOutput> {
         self.model.forward(inp, ModelAttention::Full(mask))
     }
 
@@ -332,7 +332,10 @@ impl Trainer {
         text: &TextInput,
         actions: &ActionConditions,
         routed_scale: f64,
-    ) -> Result<(Tensor, Vec<crate::world_model::moe::LayerRoutingStats>)> {
+    ) -> Result<(
+        Tensor,
+        Vec<pelican_models::world_model::moe::LayerRoutingStats>,
+    )> {
         let n_cond = self.cfg.n_cond;
         let tf = teacher_forcing_batch(clean, noisy, sigmas, n_cond)?;
         let (_, _, t, h, w) = clean.dims5()?;
@@ -490,7 +493,10 @@ impl Trainer {
         data: &LatentDataset,
         rng: &mut ChaCha8Rng,
         step: u64,
-    ) -> Result<(Tensor, Vec<crate::world_model::moe::LayerRoutingStats>)> {
+    ) -> Result<(
+        Tensor,
+        Vec<pelican_models::world_model::moe::LayerRoutingStats>,
+    )> {
         self.check_data(data)?;
         self.ensure_pairs(data)?;
         let n_cond = self.cfg.n_cond;

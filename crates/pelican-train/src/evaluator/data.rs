@@ -1,5 +1,5 @@
-//! Simulator episodes in the `pelican-sim/episodes-v1` format (`manifest.json` +
-//! `episodes.safetensors`, see the dataset contract) and the training clips made from them.
+//! Simulator episodes in the episode format (`manifest.json` + `episodes.safetensors`,
+//! `pelican_data::episodes`) and the training clips made from them.
 //!
 //! Only what the evaluator learns from is read: `rgb u8 [N, F, H, W, 3]`, `success u8 [N]`,
 //! `progress u8 [N]` (0..=4) and `valid u8 [N]`, plus the task's instruction and checklist.
@@ -26,37 +26,14 @@ use rand_chacha::ChaCha8Rng;
 use safetensors::{Dtype, SafeTensors};
 use serde::{Deserialize, Serialize};
 
+use pelican_data::episodes::{
+    FORMAT, MANIFEST_FILE, Manifest, ManifestTask, TENSORS_FILE, read_manifest, write_manifest,
+};
+
 use super::error::{Result, data_err, io_err};
 use super::io::{RawTensor, write};
-use crate::evaluator::heads::PROGRESS_LEVELS;
-use crate::evaluator::{Checklist, RgbFrame};
-
-/// The dataset format this module reads and writes.
-pub const FORMAT: &str = "pelican-sim/episodes-v1";
-/// The manifest file of a dataset folder.
-pub const MANIFEST_FILE: &str = "manifest.json";
-/// The packed episodes of a dataset folder.
-pub const EPISODES_FILE: &str = "episodes.safetensors";
-
-#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
-struct RawTask {
-    #[serde(default)]
-    name: String,
-    instruction: String,
-    #[serde(default)]
-    checklist: Checklist,
-}
-
-#[derive(Debug, Clone, Deserialize)]
-struct RawManifest {
-    format: String,
-    task: RawTask,
-    width: usize,
-    height: usize,
-    frames: usize,
-    fps: f64,
-    episodes: usize,
-}
+use pelican_models::evaluator::heads::PROGRESS_LEVELS;
+use pelican_models::evaluator::{Checklist, RgbFrame};
 
 /// Labels of one episode.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -182,23 +159,21 @@ impl EpisodeSet {
 
     /// Reads `dir/manifest.json` and `dir/episodes.safetensors`.
     pub fn load(dir: &Path) -> Result<Self> {
-        let manifest_path = dir.join(MANIFEST_FILE);
-        let text = std::fs::read_to_string(&manifest_path).map_err(io_err(&manifest_path))?;
-        let m: RawManifest = serde_json::from_str(&text)
-            .map_err(|e| data_err(&manifest_path, format!("not an episodes manifest: {e}")))?;
-        if m.format != FORMAT {
-            return Err(data_err(
-                &manifest_path,
-                format!("format is {:?}, expected {FORMAT:?}", m.format),
-            ));
-        }
-        let path = dir.join(EPISODES_FILE);
+        let m = read_manifest(dir)?;
+        let fps = m.fps.ok_or_else(|| {
+            data_err(
+                &dir.join(MANIFEST_FILE),
+                "`fps` is missing (the prompt's timestamps need it)",
+            )
+        })?;
+        let (width, height) = (m.width as usize, m.height as usize);
+        let path = dir.join(TENSORS_FILE);
         let bytes = std::fs::read(&path).map_err(io_err(&path))?;
         let st = SafeTensors::deserialize(&bytes).map_err(|e| data_err(&path, e.to_string()))?;
         let rgb = st
             .tensor("rgb")
             .map_err(|_| data_err(&path, "missing tensor `rgb`"))?;
-        let want = [m.episodes, m.frames, m.height, m.width, 3];
+        let want = [m.episodes, m.frames, height, width, 3];
         if rgb.dtype() != Dtype::U8 || rgb.shape() != want {
             return Err(data_err(
                 &path,
@@ -228,10 +203,10 @@ impl EpisodeSet {
         Self::checked(
             dir,
             task,
-            m.fps,
+            fps,
             m.frames,
-            m.height,
-            m.width,
+            height,
+            width,
             rgb.data().to_vec(),
             labels,
         )
@@ -243,25 +218,29 @@ impl EpisodeSet {
         std::fs::create_dir_all(dir).map_err(io_err(dir))?;
         let n = self.labels.len();
         let successes = self.labels.iter().filter(|l| l.success).count();
-        let manifest = serde_json::json!({
-            "format": FORMAT,
-            "task": {
-                "name": self.task.name,
-                "instruction": self.task.instruction,
-                "checklist": self.task.checklist,
+        let manifest = Manifest {
+            format: FORMAT.into(),
+            task: ManifestTask {
+                name: self.task.name.clone(),
+                instruction: self.task.instruction.clone(),
+                checklist: self.task.checklist.clone(),
             },
-            "width": self.width,
-            "height": self.height,
-            "frames": self.frames,
-            "fps": self.fps,
-            "split": "train",
-            "episodes": n,
-            "successes": successes,
-            "generator": "pelican-models EpisodeSet::save",
-        });
-        let path = dir.join(MANIFEST_FILE);
-        let text = serde_json::to_string_pretty(&manifest).unwrap_or_default();
-        std::fs::write(&path, text).map_err(io_err(&path))?;
+            robot: String::new(),
+            camera: String::new(),
+            camera_spec: None,
+            width: self.width as u32,
+            height: self.height as u32,
+            frames: self.frames,
+            fps: Some(self.fps),
+            split: Some("train".into()),
+            seeds: None,
+            policies: Vec::new(),
+            episodes: n,
+            successes,
+            generator: "pelican-train EpisodeSet::save".into(),
+            extra: Default::default(),
+        };
+        write_manifest(dir, &manifest)?;
         let u8s = |f: &dyn Fn(&EpisodeLabels) -> u8| RawTensor {
             dtype: Dtype::U8,
             shape: vec![n],
@@ -279,7 +258,7 @@ impl EpisodeSet {
         t.insert("success".into(), u8s(&|l| u8::from(l.success)));
         t.insert("progress".into(), u8s(&|l| l.progress));
         t.insert("valid".into(), u8s(&|l| u8::from(l.valid)));
-        write(&t, &dir.join(EPISODES_FILE))
+        write(&t, &dir.join(TENSORS_FILE))
     }
 
     pub fn len(&self) -> usize {

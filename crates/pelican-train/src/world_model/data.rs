@@ -9,9 +9,9 @@ use std::path::Path;
 
 use candle_core::{DType, Device, Tensor};
 
-use crate::tokenizer::VideoTokenizer;
-use crate::world_model::error::{Result, WorldModelError, input_err};
-use crate::world_model::{ActionConditions, TextInput};
+use pelican_models::tokenizer::VideoTokenizer;
+use pelican_models::world_model::error::{Result, WorldModelError, input_err};
+use pelican_models::world_model::{ActionConditions, TextInput};
 
 #[derive(Clone, Debug)]
 pub struct LatentDataset {

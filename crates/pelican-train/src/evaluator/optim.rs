@@ -1,6 +1,6 @@
 //! AdamW with linear warmup and cosine decay for evaluator training.
 //!
-//! The world model's [`crate::train::AdamW`] keeps a warmup-then-constant rate (its recipe);
+//! The world model's [`crate::world_model::AdamW`] keeps a warmup-then-constant rate (its recipe);
 //! the evaluator follows the usual fine-tuning schedule instead, so it has its own small
 //! optimizer. Moments are kept by parameter name and saved next to the checkpoint, so a
 //! resumed run continues exactly. Weight decay applies to matrices only (not to norm scales

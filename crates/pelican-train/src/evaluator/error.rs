@@ -2,7 +2,7 @@
 
 use std::path::PathBuf;
 
-use crate::evaluator::EvaluatorError;
+use pelican_models::evaluator::EvaluatorError;
 
 /// Everything that can go wrong while preparing data for, running or saving evaluator training.
 #[derive(Debug, thiserror::Error)]
@@ -20,7 +20,10 @@ pub enum TrainError {
         #[source]
         source: std::io::Error,
     },
-    /// A dataset folder does not follow `pelican-sim/episodes-v1`.
+    /// The dataset layer refused a folder (missing, or not in the episode format).
+    #[error(transparent)]
+    Dataset(#[from] pelican_data::DataError),
+    /// A dataset folder's contents do not suit evaluator training.
     #[error("dataset {path}: {reason}")]
     Data { path: PathBuf, reason: String },
     /// A training setting is out of range, or disagrees with the run being resumed.

@@ -1,14 +1,13 @@
 //! Training stages, checkpoints and resume on CPU with the tiny config (report Sec. 3.1, 3.4).
-#![cfg(feature = "world-model")]
 
 mod world_model_common;
 
 use candle_core::{Device, Tensor};
-use pelican_models::train::{
-    LatentDataset, Stage, TrainConfig, Trainer, WorldModelTrainSpec, load_model, train_world_model,
-};
 use pelican_models::world_model::DitConfig;
 use pelican_models::world_model::flow::randn;
+use pelican_train::world_model::{
+    LatentDataset, Stage, TrainConfig, Trainer, WorldModelTrainSpec, load_model, train_world_model,
+};
 use world_model_common::*;
 
 /// Clips whose frames drift by the mean action delta: learnable structure, 3 latent frames.

@@ -2,7 +2,6 @@
 //! run whose loss drops and whose saved folder `Evaluator::load` serves with the trainer's
 //! numbers, a LoRA stage whose adapter carries peft's key names and loads through the serving
 //! loader, determinism, and resumption.
-#![cfg(all(feature = "evaluator", feature = "world-model"))]
 
 use std::collections::BTreeMap;
 use std::path::Path;
@@ -10,7 +9,7 @@ use std::path::Path;
 use candle_core::{DType, Device, Tensor, Var};
 use pelican_models::evaluator::processor::ProcessedPrompt;
 use pelican_models::evaluator::{Evaluator, LoraAdapter, RgbFrame, ScoreOverrides};
-use pelican_models::train::evaluator::{
+use pelican_train::evaluator::{
     EpisodeSet, EvaluatorStage, EvaluatorTrainConfig, EvaluatorTrainer, ModelSpec, synthetic_set,
 };
 

@@ -3,7 +3,7 @@
 //! Module map:
 //! - `optim`: AdamW with linear warmup and resumable state.
 //! - `ema`: exponential moving average of the parameters.
-//! - `checkpoint`: safetensors + `config.json` checkpoint folders.
+//! - `checkpoint`: saving checkpoint folders (loading is `pelican_models`).
 //! - `data`: pre-encoded latent clips (encode once with the tokenizer).
 //! - `trainer`: flow matching, teacher forcing and ODE distillation stages; the loss log
 //!   (`loss_log.jsonl`) and the progress callback; `train_world_model` runs a whole recipe.
@@ -11,8 +11,6 @@
 pub mod checkpoint;
 pub mod data;
 pub mod ema;
-#[cfg(feature = "evaluator")]
-pub mod evaluator;
 pub mod optim;
 pub mod trainer;
 

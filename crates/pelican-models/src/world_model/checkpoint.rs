@@ -1,20 +1,15 @@
-//! Checkpoint layout: a folder with `config.json` (the `DitConfig`), `model.safetensors`
-//! (trainable parameters), `buffers.safetensors` (MoE selection biases), and, while training,
-//! `optimizer.safetensors`, `ema.safetensors` and `train_state.json`.
+//! Reading a world-model checkpoint folder (the layout names are `pelican_data::checkpoint`):
+//! `config.json` (the [`DitConfig`]), `model.safetensors` (trainable parameters) or
+//! `ema.safetensors`, and `buffers.safetensors` (MoE selection biases). Loading is inference;
+//! saving and the training-only files belong to `pelican-train`.
 
 use std::path::Path;
 
 use candle_core::Device;
+use pelican_data::checkpoint::{BUFFERS_FILE, CONFIG_FILE, EMA_FILE, MODEL_FILE};
 
 use crate::world_model::error::{Result, WorldModelError};
 use crate::world_model::{DitConfig, Params, WorldModel};
-
-pub const CONFIG_FILE: &str = "config.json";
-pub const MODEL_FILE: &str = "model.safetensors";
-pub const BUFFERS_FILE: &str = "buffers.safetensors";
-pub const OPTIMIZER_FILE: &str = "optimizer.safetensors";
-pub const EMA_FILE: &str = "ema.safetensors";
-pub const STATE_FILE: &str = "train_state.json";
 
 fn io(path: &Path) -> impl FnOnce(std::io::Error) -> WorldModelError + '_ {
     move |source| WorldModelError::Io {
@@ -23,21 +18,7 @@ fn io(path: &Path) -> impl FnOnce(std::io::Error) -> WorldModelError + '_ {
     }
 }
 
-/// Write `config.json`, `model.safetensors` and `buffers.safetensors`.
-pub fn save_model(dir: &Path, model: &WorldModel) -> Result<()> {
-    std::fs::create_dir_all(dir).map_err(io(dir))?;
-    let cfg_path = dir.join(CONFIG_FILE);
-    let json =
-        serde_json::to_string_pretty(model.config()).map_err(|source| WorldModelError::Json {
-            path: cfg_path.clone(),
-            source,
-        })?;
-    std::fs::write(&cfg_path, json).map_err(io(&cfg_path))?;
-    model.params().varmap().save(dir.join(MODEL_FILE))?;
-    model.params().buffers().save(dir.join(BUFFERS_FILE))?;
-    Ok(())
-}
-
+/// Reads and validates `dir/config.json`.
 pub fn read_config(dir: &Path) -> Result<DitConfig> {
     let path = dir.join(CONFIG_FILE);
     let text = std::fs::read_to_string(&path).map_err(io(&path))?;

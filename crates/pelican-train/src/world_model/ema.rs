@@ -6,7 +6,7 @@ use std::path::Path;
 
 use candle_core::{Tensor, Var};
 
-use crate::world_model::error::{Result, WorldModelError};
+use pelican_models::world_model::error::{Result, WorldModelError};
 
 #[derive(Debug)]
 pub struct Ema {

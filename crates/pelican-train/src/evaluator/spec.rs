@@ -24,17 +24,19 @@ use serde::{Deserialize, Serialize};
 use serde_json::json;
 
 use super::error::{Result, config_err, io_err};
-use crate::evaluator::{EvaluatorConfig, EvaluatorError, Qwen3VlConfig};
+use pelican_models::evaluator::{EvaluatorConfig, EvaluatorError, Qwen3VlConfig};
 
 /// `tokenizer.json` of the parity fixtures (byte-level BPE, Qwen special tokens).
 pub const TOKENIZER_JSON: &str =
-    include_str!("../../../tests/fixtures/evaluator/tiny_b/model/tokenizer.json");
+    include_str!("../../../pelican-models/tests/fixtures/evaluator/tiny_b/model/tokenizer.json");
 /// `tokenizer_config.json` that goes with [`TOKENIZER_JSON`].
-pub const TOKENIZER_CONFIG_JSON: &str =
-    include_str!("../../../tests/fixtures/evaluator/tiny_b/model/tokenizer_config.json");
+pub const TOKENIZER_CONFIG_JSON: &str = include_str!(
+    "../../../pelican-models/tests/fixtures/evaluator/tiny_b/model/tokenizer_config.json"
+);
 /// The Qwen3-VL chat template of the fixtures.
-pub const CHAT_TEMPLATE: &str =
-    include_str!("../../../tests/fixtures/evaluator/tiny_b/model/chat_template.jinja");
+pub const CHAT_TEMPLATE: &str = include_str!(
+    "../../../pelican-models/tests/fixtures/evaluator/tiny_b/model/chat_template.jinja"
+);
 
 /// Patch side in pixels, temporal patch and spatial merge: Qwen3-VL's values.
 pub const PATCH_SIZE: usize = 16;
