@@ -237,6 +237,7 @@ async fn deadlines_and_dropped_streams_stop_a_request() {
         &WorldModelQueueConfig {
             capacity: 2,
             max_batch: 1,
+            ..Default::default()
         },
     )
     .unwrap();

@@ -36,6 +36,7 @@ async fn start(world_model_batch: usize) -> Fixture {
         &WorldModelQueueConfig {
             capacity: 8,
             max_batch: world_model_batch,
+            ..Default::default()
         },
     )
     .unwrap();

@@ -166,7 +166,7 @@ pub struct DemoArgs {
 
 #[derive(Debug, Subcommand)]
 pub enum SimCommand {
-    /// Write an episode dataset (format pelican-sim/episodes-v1) of a reference-world task.
+    /// Write an episode dataset (the format of `pelican_data::episodes`) of a reference-world task.
     Generate(SimGenerateArgs),
     /// True success rate of every built-in policy on a seed split, as JSON.
     Policies(SimPoliciesArgs),
@@ -328,13 +328,19 @@ pub struct ServeArgs {
     /// sub-folder); serves Rollouts.
     #[arg(long)]
     pub world_model: Option<PathBuf>,
-    /// Most GenerateRollouts requests waiting behind the running one; more get
+    /// Most GenerateRollouts requests admitted (queued or running); more get
     /// RESOURCE_EXHAUSTED.
     #[arg(long, default_value_t = 8)]
     pub world_model_queue: usize,
     /// Most candidates per world-model network batch.
     #[arg(long, default_value_t = 8)]
     pub world_model_batch: usize,
+    /// Device of the model backends: `cpu`, `cuda:N` or `metal` (this build runs `cpu`).
+    #[arg(long, default_value = "cpu", env = "PELICAN_DEVICE")]
+    pub device: pelican_engine::backend::DeviceSpec,
+    /// Precision of the model backends: `f32`, `bf16` or `f16` (this build runs `f32`).
+    #[arg(long, default_value = "f32", env = "PELICAN_DTYPE")]
+    pub dtype: pelican_engine::backend::DTypeSpec,
     /// Folder of the embedded default models (`world_model/`, `evaluator/`, optional
     /// `evaluator_lora/`), loaded for every model flag not given. Default: `./models/demo` when
     /// it exists, else the demo models of this source tree.
@@ -520,7 +526,7 @@ pub enum EvaluatorStageArg {
 
 #[derive(Debug, clap::Args)]
 pub struct TrainEvaluatorArgs {
-    /// Episode folders (episodes-v1: `pelican sim generate`, `pelican imagine`); repeat for
+    /// Episode folders (`pelican sim generate`, `pelican imagine`); repeat for
     /// several tasks.
     #[arg(long, required = true)]
     pub data: Vec<PathBuf>,

@@ -4,12 +4,12 @@
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
-use candle_core::{DType, Device};
 use pelican_models::evaluator::{
     Checklist, Evaluator, EvaluatorConfig, EvaluatorError, RgbFrame, Score, ScoreOverrides,
     UtilityConfig,
 };
 
+use crate::backend::config::BackendConfig;
 use crate::backend::worker::{BatchBackend, BatchWorker, Reservation, Work, WorkerConfig};
 use crate::components::Component;
 use crate::error::EngineError;
@@ -269,6 +269,8 @@ pub struct EvaluatorQueueConfig {
     pub capacity: usize,
     /// Most videos per forward batch.
     pub max_batch: usize,
+    /// Device and dtype of the model.
+    pub backend: BackendConfig,
 }
 
 impl Default for EvaluatorQueueConfig {
@@ -276,12 +278,14 @@ impl Default for EvaluatorQueueConfig {
         Self {
             capacity: 32,
             max_batch: 8,
+            backend: BackendConfig::default(),
         }
     }
 }
 
 impl EvaluatorHandle {
-    /// Loads the checkpoint (f32 on CPU), merges the adapter and starts the evaluator thread.
+    /// Loads the checkpoint on the queue config's device and dtype, merges the adapter and
+    /// starts the evaluator thread.
     pub fn load(paths: &EvaluatorPaths, queue: &EvaluatorQueueConfig) -> Result<Self, EngineError> {
         let config_path = paths.model_dir.join("evaluator.json");
         let mut config = if config_path.is_file() {
@@ -295,13 +299,14 @@ impl EvaluatorHandle {
         };
         config.max_batch = queue.max_batch;
         let utility = config.utility;
+        let (device, dtype) = queue.backend.resolve(Component::Evaluator)?;
         let evaluator = Evaluator::load(
             &paths.model_dir,
             paths.adapter_dir.as_deref(),
             paths.heads(),
             config,
-            DType::F32,
-            &Device::Cpu,
+            dtype,
+            &device,
         )
         .map_err(|e| EngineError::Unavailable {
             component: Component::Evaluator,

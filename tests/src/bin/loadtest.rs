@@ -378,6 +378,7 @@ async fn run(s: Settings) -> Result<(Value, bool), String> {
         &WorldModelQueueConfig {
             capacity: s.world_model_queue,
             max_batch: s.batch,
+            ..Default::default()
         },
     )
     .map_err(|e| e.to_string())?;
@@ -386,6 +387,7 @@ async fn run(s: Settings) -> Result<(Value, bool), String> {
         &EvaluatorQueueConfig {
             capacity: s.evaluator_queue,
             max_batch: s.batch,
+            ..Default::default()
         },
     )
     .map_err(|e| e.to_string())?;

@@ -111,6 +111,7 @@ fn score(args: EvaluatorScoreArgs) -> Result<(), CliError> {
         &EvaluatorQueueConfig {
             capacity: 1,
             max_batch: 1,
+            ..Default::default()
         },
     )?;
     let runtime = tokio::runtime::Builder::new_current_thread()

@@ -127,6 +127,7 @@ fn load_backends(args: &ServeArgs) -> Result<Backends, CliError> {
             &EvaluatorQueueConfig {
                 capacity: args.evaluator_queue,
                 max_batch: args.evaluator_batch,
+                backend: backend_config(args),
             },
         )?),
         None => None,
@@ -139,6 +140,7 @@ fn load_backends(args: &ServeArgs) -> Result<Backends, CliError> {
             &WorldModelQueueConfig {
                 capacity: args.world_model_queue,
                 max_batch: args.world_model_batch,
+                backend: backend_config(args),
             },
         )?),
         None => None,
@@ -163,5 +165,13 @@ fn init_logging(format: LogFormat) {
     };
     if let Err(error) = result {
         eprintln!("logging already initialised: {error}");
+    }
+}
+
+/// The device and dtype every backend of this server runs on.
+fn backend_config(args: &ServeArgs) -> pelican_engine::backend::BackendConfig {
+    pelican_engine::backend::BackendConfig {
+        device: args.device,
+        dtype: args.dtype,
     }
 }

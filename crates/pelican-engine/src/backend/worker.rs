@@ -1,4 +1,6 @@
-//! A bounded, batching queue in front of one backend thread.
+//! A bounded, batching queue in front of one backend thread, shared by every model (the
+//! evaluator and the world-model backbones): admission, batching, cancellation, deadlines,
+//! health, metrics, and the caller's tracing span carried onto the model thread.
 
 use std::collections::VecDeque;
 use std::sync::Arc;
@@ -46,13 +48,19 @@ pub struct Completed<O> {
     pub batch_size: usize,
 }
 
-type Reply<W> = oneshot::Sender<Result<Completed<<W as Work>::Output>, EngineError>>;
+type Answer<W> = Result<Completed<<W as Work>::Output>, EngineError>;
+type Reply<W> = oneshot::Sender<Answer<W>>;
+/// Where the answer to an [`BatchWorker::enqueue`]d work item arrives.
+pub type Pending<W> = oneshot::Receiver<Answer<W>>;
 
 struct Job<W: Work> {
     work: W,
     reply: Reply<W>,
     deadline: Option<Instant>,
     enqueued: Instant,
+    /// The submitter's span, entered on the model thread so that the lines a request logs
+    /// there stay with the request's other lines.
+    span: tracing::Span,
     _permit: tokio::sync::OwnedSemaphorePermit,
 }
 
@@ -186,6 +194,25 @@ impl<W: Work> BatchWorker<W> {
         work: W,
         deadline: Option<Instant>,
     ) -> Result<Completed<W::Output>, EngineError> {
+        let answer = self.enqueue(reservation, work, deadline)?;
+        answer.await.map_err(|_| {
+            EngineError::Internal(format!(
+                "the {} backend dropped a request without answering",
+                self.config.name
+            ))
+        })?
+    }
+
+    /// Queues `work` in a reserved place without waiting: the answer arrives on the returned
+    /// channel, and dropping that channel withdraws the work as dropping `submit`'s future
+    /// does. For callers that stream partial results through the work item itself (the
+    /// world model's candidates). The current tracing span goes with the work.
+    pub fn enqueue(
+        &self,
+        reservation: Reservation,
+        work: W,
+        deadline: Option<Instant>,
+    ) -> Result<Pending<W>, EngineError> {
         let Reservation { permit, queue } = reservation;
         if !Arc::ptr_eq(&queue, &self.permits) {
             return Err(EngineError::Internal(format!(
@@ -199,6 +226,7 @@ impl<W: Work> BatchWorker<W> {
             reply,
             deadline,
             enqueued: Instant::now(),
+            span: tracing::Span::current(),
             _permit: permit,
         };
         self.sender
@@ -207,12 +235,17 @@ impl<W: Work> BatchWorker<W> {
                 component: self.config.component,
                 reason: format!("the {} backend thread has stopped", self.config.name),
             })?;
-        answer.await.map_err(|_| {
-            EngineError::Internal(format!(
-                "the {} backend dropped a request without answering",
-                self.config.name
-            ))
-        })?
+        Ok(answer)
+    }
+}
+
+/// Publishes `false` when the backend thread ends, however it ends (a panicking model
+/// included), so health checks stop reporting a backend that is gone.
+struct HealthOnExit(watch::Sender<bool>);
+
+impl Drop for HealthOnExit {
+    fn drop(&mut self) {
+        self.0.send_replace(false);
     }
 }
 
@@ -222,6 +255,7 @@ fn run_thread<B: BatchBackend>(
     health: watch::Sender<bool>,
     name: &str,
 ) {
+    let health = HealthOnExit(health);
     let mut pending: VecDeque<Job<B::Work>> = VecDeque::new();
     loop {
         if pending.is_empty() {
@@ -240,6 +274,20 @@ fn run_thread<B: BatchBackend>(
         if batch.is_empty() {
             continue;
         }
+        // One request: its own span. Several: a batch span under the first request's that
+        // names the others, so each request's lines can still be followed.
+        let span = match batch.as_slice() {
+            [one] => one.span.clone(),
+            [first, rest @ ..] => {
+                let span = tracing::info_span!(parent: &first.span, "batch", backend = name, size = batch.len());
+                for job in rest {
+                    span.follows_from(&job.span);
+                }
+                span
+            }
+            [] => tracing::Span::none(),
+        };
+        let _entered = span.enter();
         let started = Instant::now();
         let works: Vec<&B::Work> = batch.iter().map(|j| &j.work).collect();
         let stop = || {
@@ -251,7 +299,7 @@ fn run_thread<B: BatchBackend>(
         let healthy = !results
             .iter()
             .any(|r| matches!(r, Err(EngineError::Internal(_))));
-        health.send_replace(healthy);
+        health.0.send_replace(healthy);
         metrics::histogram!("pelican_batch_size", "backend" => name.to_string())
             .record(batch.len() as f64);
         metrics::histogram!("pelican_stage_seconds", "stage" => name.to_string())
@@ -293,8 +341,13 @@ fn next_batch<W: Work>(pending: &mut VecDeque<Job<W>>, budget: usize, name: &str
     let mut live = VecDeque::with_capacity(pending.len());
     for job in pending.drain(..) {
         if job.abandoned() {
+            job.span
+                .in_scope(|| tracing::debug!(backend = name, "dropped: the client left"));
             metrics::counter!("pelican_dropped_total", "backend" => name.to_string(), "why" => "cancelled").increment(1);
         } else if job.expired(now) {
+            job.span.in_scope(|| {
+                tracing::debug!(backend = name, "dropped: deadline passed in the queue")
+            });
             metrics::counter!("pelican_dropped_total", "backend" => name.to_string(), "why" => "deadline").increment(1);
             let _ = job.reply.send(Err(EngineError::DeadlineExceeded {
                 stage: format!("{name} queue"),
@@ -321,257 +374,5 @@ fn next_batch<W: Work>(pending: &mut VecDeque<Job<W>>, budget: usize, name: &str
 }
 
 #[cfg(test)]
-mod tests {
-    use std::sync::Mutex;
-
-    use super::*;
-    use crate::components::Component;
-
-    /// Work for the queue tests: a number to square, a group that decides compatibility, and
-    /// an optional gate the backend waits on so tests control when a batch finishes.
-    struct Square {
-        value: u64,
-        group: u8,
-    }
-
-    impl Work for Square {
-        type Output = u64;
-        fn cost(&self) -> usize {
-            1
-        }
-        fn compatible(&self, other: &Self) -> bool {
-            self.group == other.group
-        }
-    }
-
-    /// Squares numbers and records each batch; blocks on `gate` before every batch.
-    struct Squarer {
-        started: Arc<std::sync::atomic::AtomicUsize>,
-        batches: Arc<Mutex<Vec<Vec<u64>>>>,
-        gate: std::sync::mpsc::Receiver<()>,
-        budget: usize,
-    }
-
-    impl BatchBackend for Squarer {
-        type Work = Square;
-        fn max_batch_cost(&self) -> usize {
-            self.budget
-        }
-        fn run(
-            &mut self,
-            batch: &[&Square],
-            stop: &dyn Fn() -> bool,
-        ) -> Vec<Result<u64, EngineError>> {
-            self.started
-                .fetch_add(1, std::sync::atomic::Ordering::SeqCst);
-            let _ = self.gate.recv();
-            self.batches
-                .lock()
-                .unwrap()
-                .push(batch.iter().map(|w| w.value).collect());
-            batch
-                .iter()
-                .map(|w| {
-                    if stop() {
-                        Err(EngineError::Cancelled {
-                            stage: "square".into(),
-                        })
-                    } else {
-                        Ok(w.value * w.value)
-                    }
-                })
-                .collect()
-        }
-    }
-
-    type Started = Arc<std::sync::atomic::AtomicUsize>;
-    type Batches = Arc<Mutex<Vec<Vec<u64>>>>;
-    type Gate = std::sync::mpsc::Sender<()>;
-
-    fn worker(capacity: usize, budget: usize) -> (BatchWorker<Square>, Batches, Gate) {
-        let (w, b, o, _) = worker_with_start(capacity, budget);
-        (w, b, o)
-    }
-
-    fn worker_with_start(
-        capacity: usize,
-        budget: usize,
-    ) -> (BatchWorker<Square>, Batches, Gate, Started) {
-        let batches = Arc::new(Mutex::new(Vec::new()));
-        let started: Started = Arc::default();
-        let (open, gate) = std::sync::mpsc::channel();
-        let backend = Squarer {
-            started: started.clone(),
-            batches: batches.clone(),
-            gate,
-            budget,
-        };
-        let worker = BatchWorker::spawn(
-            backend,
-            WorkerConfig {
-                name: "square".into(),
-                component: Component::Evaluator,
-                capacity,
-                retry_after: Duration::from_millis(250),
-            },
-        )
-        .unwrap();
-        (worker, batches, open, started)
-    }
-
-    /// Waits until the backend has started `n` batches (it then blocks on the gate).
-    async fn wait_started(started: &Started, n: usize) {
-        while started.load(std::sync::atomic::Ordering::SeqCst) < n {
-            tokio::time::sleep(Duration::from_millis(5)).await;
-        }
-    }
-
-    async fn wait_in_flight(worker: &BatchWorker<Square>, n: usize) {
-        while worker.in_flight() < n {
-            tokio::time::sleep(Duration::from_millis(5)).await;
-        }
-    }
-
-    #[tokio::test]
-    async fn batches_compatible_work_within_budget() {
-        let (worker, batches, open, started) = worker_with_start(16, 3);
-        // The first job occupies the backend (blocked on the gate) while the rest queue up.
-        let first = tokio::spawn({
-            let w = worker.clone();
-            async move { w.submit(Square { value: 1, group: 0 }, None).await }
-        });
-        wait_started(&started, 1).await;
-        let mut rest = Vec::new();
-        for (value, group) in [(2, 0), (3, 1), (4, 0), (5, 0), (6, 0)] {
-            let w = worker.clone();
-            rest.push(tokio::spawn(async move {
-                w.submit(Square { value, group }, None).await
-            }));
-            wait_in_flight(&worker, rest.len() + 1).await;
-        }
-        for _ in 0..4 {
-            open.send(()).unwrap();
-        }
-        assert_eq!(first.await.unwrap().unwrap().output, 1);
-        let outputs: Vec<u64> = futures_join(rest).await;
-        assert_eq!(outputs, vec![4, 9, 16, 25, 36]);
-        let batches = batches.lock().unwrap().clone();
-        // Group 0 jobs 2, 4, 5 fill the budget of 3; job 3 (group 1) and job 6 wait.
-        assert_eq!(batches, vec![vec![1], vec![2, 4, 5], vec![3], vec![6]]);
-    }
-
-    async fn futures_join(
-        handles: Vec<tokio::task::JoinHandle<Result<Completed<u64>, EngineError>>>,
-    ) -> Vec<u64> {
-        let mut out = Vec::new();
-        for h in handles {
-            out.push(h.await.unwrap().unwrap().output);
-        }
-        out
-    }
-
-    #[tokio::test]
-    async fn full_queue_is_overloaded_with_a_retry_hint() {
-        let (worker, _batches, open) = worker(2, 1);
-        let a = tokio::spawn({
-            let w = worker.clone();
-            async move { w.submit(Square { value: 1, group: 0 }, None).await }
-        });
-        let b = tokio::spawn({
-            let w = worker.clone();
-            async move { w.submit(Square { value: 2, group: 0 }, None).await }
-        });
-        wait_in_flight(&worker, 2).await;
-        let err = worker
-            .submit(Square { value: 3, group: 0 }, None)
-            .await
-            .unwrap_err();
-        let EngineError::Overloaded {
-            limit,
-            retry_after_ms,
-            ..
-        } = err
-        else {
-            panic!("expected Overloaded, got {err:?}");
-        };
-        assert_eq!(limit, 2);
-        assert_eq!(retry_after_ms, 250);
-        open.send(()).unwrap();
-        open.send(()).unwrap();
-        assert_eq!(a.await.unwrap().unwrap().output, 1);
-        assert_eq!(b.await.unwrap().unwrap().output, 4);
-        // Capacity is released once answered.
-        assert_eq!(worker.in_flight(), 0);
-    }
-
-    #[tokio::test]
-    async fn reservations_hold_places_until_submitted_or_dropped() {
-        let (worker, _batches, open) = worker(2, 1);
-        let first = worker.reserve().unwrap();
-        let second = worker.reserve().unwrap();
-        assert_eq!(worker.in_flight(), 2);
-        assert!(matches!(
-            worker.reserve(),
-            Err(EngineError::Overloaded { limit: 2, .. })
-        ));
-        drop(second);
-        assert_eq!(worker.in_flight(), 1);
-        let (other, _b, _o) = self::worker(1, 1);
-        let foreign = other.reserve().unwrap();
-        let err = worker
-            .submit_reserved(foreign, Square { value: 9, group: 0 }, None)
-            .await
-            .unwrap_err();
-        assert!(matches!(err, EngineError::Internal(_)), "{err:?}");
-        open.send(()).unwrap();
-        let done = worker
-            .submit_reserved(first, Square { value: 3, group: 0 }, None)
-            .await
-            .unwrap();
-        assert_eq!(done.output, 9);
-        assert_eq!(worker.in_flight(), 0);
-    }
-
-    #[tokio::test]
-    async fn cancelled_and_expired_work_is_skipped() {
-        let (worker, batches, open, started) = worker_with_start(8, 1);
-        let blocker = tokio::spawn({
-            let w = worker.clone();
-            async move { w.submit(Square { value: 1, group: 0 }, None).await }
-        });
-        wait_started(&started, 1).await;
-        // A client that gives up while queued.
-        let cancelled = tokio::spawn({
-            let w = worker.clone();
-            async move { w.submit(Square { value: 2, group: 0 }, None).await }
-        });
-        wait_in_flight(&worker, 2).await;
-        cancelled.abort();
-        // A request whose deadline passes while queued.
-        let expired = tokio::spawn({
-            let w = worker.clone();
-            async move {
-                w.submit(
-                    Square { value: 3, group: 0 },
-                    Some(Instant::now() + Duration::from_millis(20)),
-                )
-                .await
-            }
-        });
-        tokio::time::sleep(Duration::from_millis(60)).await;
-        let kept = tokio::spawn({
-            let w = worker.clone();
-            async move { w.submit(Square { value: 4, group: 0 }, None).await }
-        });
-        wait_in_flight(&worker, 3).await;
-        open.send(()).unwrap();
-        open.send(()).unwrap();
-        assert_eq!(blocker.await.unwrap().unwrap().output, 1);
-        assert!(matches!(
-            expired.await.unwrap(),
-            Err(EngineError::DeadlineExceeded { .. })
-        ));
-        assert_eq!(kept.await.unwrap().unwrap().output, 16);
-        assert_eq!(batches.lock().unwrap().clone(), vec![vec![1], vec![4]]);
-    }
-}
+#[path = "worker_tests.rs"]
+mod tests;

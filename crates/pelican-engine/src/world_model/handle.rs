@@ -1,0 +1,217 @@
+//! [`WorldModelHandle`]: a world-model backbone on the shared backend worker
+//! (`crate::backend::worker`), which gives it the evaluator's admission, cancellation,
+//! deadlines, health, metrics and tracing. A request is one unit of work that stays whole on
+//! the backbone (its candidates share the first-frame encoding and batch, docs/ARCHITECTURE.md,
+//! "Backends"); its candidates stream back on a channel as they finish.
+
+use std::path::Path;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
+use tokio::sync::{mpsc, watch};
+
+use super::backbone::{FinishedCandidate, RolloutJob, WorldModelBackbone, load_backbone};
+use super::limits::ModelLimits;
+use super::request::ValidGenerateRollouts;
+use crate::backend::config::BackendConfig;
+use crate::backend::worker::{BatchBackend, BatchWorker, Pending, Work, WorkerConfig};
+use crate::components::Component;
+use crate::error::EngineError;
+use crate::model_version::ModelVersion;
+
+/// Settings of the world-model queue.
+#[derive(Debug, Clone)]
+pub struct WorldModelQueueConfig {
+    /// Requests admitted (queued or running); more are refused as overloaded.
+    pub capacity: usize,
+    /// Candidates per network batch.
+    pub max_batch: usize,
+    /// Device and dtype of the backbone.
+    pub backend: BackendConfig,
+}
+
+impl Default for WorldModelQueueConfig {
+    fn default() -> Self {
+        Self {
+            capacity: 8,
+            max_batch: 8,
+            backend: BackendConfig::default(),
+        }
+    }
+}
+
+/// One request on the worker's queue: the job and where its candidates go.
+struct RolloutWork {
+    job: RolloutJob,
+    out: mpsc::Sender<Result<FinishedCandidate, EngineError>>,
+}
+
+impl Work for RolloutWork {
+    type Output = ();
+
+    fn cost(&self) -> usize {
+        1
+    }
+
+    /// Requests never share a batch: a request's candidates are batched by the backbone.
+    fn compatible(&self, _other: &Self) -> bool {
+        false
+    }
+}
+
+/// The worker's view of a backbone.
+struct BackboneBackend(Box<dyn WorldModelBackbone>);
+
+impl BatchBackend for BackboneBackend {
+    type Work = RolloutWork;
+
+    fn max_batch_cost(&self) -> usize {
+        1
+    }
+
+    fn run(
+        &mut self,
+        batch: &[&RolloutWork],
+        stop: &dyn Fn() -> bool,
+    ) -> Vec<Result<(), EngineError>> {
+        batch
+            .iter()
+            .map(|work| {
+                if stop() {
+                    work.job.cancel.store(true, Ordering::Relaxed);
+                }
+                self.0.run(&work.job, &mut |candidate| {
+                    work.out.blocking_send(Ok(candidate)).map_err(|_| {
+                        work.job.cancel.store(true, Ordering::Relaxed);
+                        EngineError::Cancelled {
+                            stage: "rollout".into(),
+                        }
+                    })
+                })
+            })
+            .collect()
+    }
+}
+
+/// Candidates of one request, in completion order. Dropping it stops the work.
+#[derive(Debug)]
+pub struct RolloutStream {
+    rx: mpsc::Receiver<Result<FinishedCandidate, EngineError>>,
+    done: Option<Pending<RolloutWork>>,
+    cancel: Arc<AtomicBool>,
+}
+
+impl RolloutStream {
+    /// The next finished candidate, an error that ends the request, or `None` when all are done.
+    pub async fn next(&mut self) -> Option<Result<FinishedCandidate, EngineError>> {
+        if let Some(candidate) = self.rx.recv().await {
+            return Some(candidate);
+        }
+        // Every candidate is out and the job has ended: its outcome is the last word.
+        match self.done.take()?.await {
+            Ok(Ok(_)) => None,
+            Ok(Err(error)) => Some(Err(error)),
+            Err(_) => Some(Err(EngineError::Internal(
+                "the world-model backend dropped a request without answering".into(),
+            ))),
+        }
+    }
+}
+
+impl Drop for RolloutStream {
+    fn drop(&mut self) {
+        self.cancel.store(true, Ordering::Relaxed);
+    }
+}
+
+/// A loaded world model on its own thread behind the shared worker. Cheap to clone.
+#[derive(Debug, Clone)]
+pub struct WorldModelHandle {
+    worker: BatchWorker<RolloutWork>,
+    limits: Arc<ModelLimits>,
+    versions: Vec<ModelVersion>,
+}
+
+impl WorldModelHandle {
+    /// Loads the checkpoint folder's backbone (chosen by its `config.json`) on the queue
+    /// config's device and starts the model thread.
+    pub fn load(dir: &Path, queue: &WorldModelQueueConfig) -> Result<Self, EngineError> {
+        if queue.capacity == 0 || queue.max_batch == 0 {
+            return Err(EngineError::Internal(
+                "world-model queue capacity and max_batch must be >= 1".into(),
+            ));
+        }
+        let backbone = load_backbone(dir, &queue.backend, queue.max_batch)?;
+        tracing::info!(
+            model = %dir.display(),
+            backbone = backbone.name(),
+            backend = %queue.backend,
+            sha256 = %backbone.versions().first().map_or("", |v| v.sha256.as_str()),
+            "world model loaded"
+        );
+        Self::start(backbone, queue)
+    }
+
+    /// Starts the model thread on an already loaded backbone.
+    pub fn start(
+        backbone: Box<dyn WorldModelBackbone>,
+        queue: &WorldModelQueueConfig,
+    ) -> Result<Self, EngineError> {
+        let limits = Arc::new(backbone.limits().clone());
+        let versions = backbone.versions().to_vec();
+        let worker = BatchWorker::spawn(
+            BackboneBackend(backbone),
+            WorkerConfig {
+                name: "world-model".into(),
+                component: Component::WorldModel,
+                capacity: queue.capacity,
+                retry_after: Duration::from_millis(1000),
+            },
+        )?;
+        Ok(Self {
+            worker,
+            limits,
+            versions,
+        })
+    }
+
+    /// The world model's and the tokenizer's identities.
+    pub fn versions(&self) -> &[ModelVersion] {
+        &self.versions
+    }
+
+    pub fn health(&self) -> watch::Receiver<bool> {
+        self.worker.health()
+    }
+
+    /// Queues `request`; candidates arrive on the returned stream as they finish. Work stops
+    /// at `deadline` or when the stream is dropped. The caller's tracing span goes with it
+    /// onto the model thread.
+    pub fn generate(
+        &self,
+        request: ValidGenerateRollouts,
+        deadline: Option<Instant>,
+    ) -> Result<RolloutStream, EngineError> {
+        let task = self.limits.check(&request)?;
+        let reservation = self.worker.reserve()?;
+        let (out, rx) = mpsc::channel(request.num_candidates() + 1);
+        let cancel = Arc::new(AtomicBool::new(false));
+        let work = RolloutWork {
+            job: RolloutJob {
+                request,
+                task,
+                deadline,
+                cancel: cancel.clone(),
+                submitted: Instant::now(),
+            },
+            out,
+        };
+        let done = self.worker.enqueue(reservation, work, deadline)?;
+        Ok(RolloutStream {
+            rx,
+            done: Some(done),
+            cancel,
+        })
+    }
+}

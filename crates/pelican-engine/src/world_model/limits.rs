@@ -1,0 +1,103 @@
+//! What a loaded world model accepts, checked before a request is queued so that a request the
+//! model cannot run is refused with the field at fault instead of failing on the model thread.
+
+use super::request::ValidGenerateRollouts;
+use crate::validation::{FieldPath, ValidationError};
+
+/// What the model thread needs to know before a request is queued.
+#[derive(Debug, Clone)]
+pub struct ModelLimits {
+    /// Instructions of the task table, in task-id order.
+    pub tasks: Vec<String>,
+    /// Frames per latent frame after the first (rows must be `1 + factor k`).
+    pub temporal_factor: usize,
+    /// Pixels per latent token along each side (frame sides must be multiples).
+    pub spatial_factor: usize,
+}
+
+impl ModelLimits {
+    /// Model-dependent checks: row count, frame size and instruction; returns the task id.
+    pub fn check(&self, request: &ValidGenerateRollouts) -> Result<u32, ValidationError> {
+        let r = self.temporal_factor;
+        let rows = request.rows();
+        if rows < 1 + r || !(rows - 1).is_multiple_of(r) {
+            return Err(FieldPath::root("candidates")
+                .index(0)
+                .field("values")
+                .error(format!(
+                    "the world model needs 1 + {r} k rows (k >= 1: {}, {}, ...), got {rows}",
+                    1 + r,
+                    1 + 2 * r
+                )));
+        }
+        let s = self.spatial_factor as u32;
+        let (w, h) = request.initial_frame.dimensions();
+        if !w.is_multiple_of(s) || !h.is_multiple_of(s) {
+            return Err(FieldPath::root("initial_frame").error(format!(
+                "width and height must be multiples of {s} for the tokenizer, got {w}x{h}"
+            )));
+        }
+        self.tasks
+            .iter()
+            .position(|t| *t == request.instruction)
+            .map(|i| i as u32)
+            .ok_or_else(|| {
+                FieldPath::root("instruction").error(format!(
+                    "must be one of the {} tasks this checkpoint was trained on: {:?}",
+                    self.tasks.len(),
+                    self.tasks
+                ))
+            })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use image::RgbImage;
+
+    use super::*;
+    use crate::embodiment::{CameraInput, Embodiments, TrajectoryInput};
+    use crate::world_model::RolloutsInput;
+    use crate::world_model::request::tests::scaled_camera;
+
+    #[test]
+    fn row_counts_follow_the_temporal_factor() {
+        let limits = ModelLimits {
+            tasks: vec!["pick".into()],
+            temporal_factor: 4,
+            spatial_factor: 8,
+        };
+        let emb = Embodiments::load(&pelican_embodiment::registry::bundled_robots_dir()).unwrap();
+        let request = |rows: usize, instruction: &str| {
+            let values = (0..rows)
+                .flat_map(|_| [0.0, -0.3, 0.0, -2.0, 0.0, 1.8, 0.8, 0.03])
+                .collect();
+            ValidGenerateRollouts::new(
+                &emb,
+                RolloutsInput {
+                    initial_frame: RgbImage::new(64, 64),
+                    instruction: instruction.into(),
+                    robot: "franka_panda".into(),
+                    camera: CameraInput::Spec(scaled_camera(&emb, 64)),
+                    candidates: vec![TrajectoryInput {
+                        layout: Some(crate::embodiment::Layout::UrdfJointOrder),
+                        row_width: 8,
+                        values,
+                        clamp_to_limits: false,
+                    }],
+                    seed: 0,
+                    sampling_steps: 0,
+                },
+            )
+            .unwrap()
+        };
+        assert_eq!(limits.check(&request(5, "pick")).unwrap(), 0);
+        assert_eq!(limits.check(&request(9, "pick")).unwrap(), 0);
+        for rows in [1, 4, 6] {
+            let err = limits.check(&request(rows, "pick")).unwrap_err();
+            assert_eq!(err.field, "candidates[0].values", "{rows} rows");
+        }
+        let err = limits.check(&request(5, "place")).unwrap_err();
+        assert_eq!(err.field, "instruction");
+    }
+}
