@@ -1,0 +1,107 @@
+//! Evaluation suites (report Sec. 4.6): a TOML file that says which policies to evaluate, on
+//! which initial conditions, with which evaluator settings, and which CI gates must hold.
+//!
+//! ```toml
+//! name = "demo_pick_place"          # [A-Za-z0-9_.-], at most 128 bytes
+//! description = "five checkpoints"  # optional
+//! robot = "franka_panda"            # registry robot; must match every dataset's manifest
+//! camera = "tabletop"               # optional; must match the datasets' camera name
+//! conditions = 20                   # initial conditions per policy and dataset: the first N
+//! lambda = 0.5                      # optional utility weight (default: the evaluator's)
+//! tau_succ = 0.5                    # optional success threshold (default: the evaluator's)
+//! seed = 0                          # rollout noise; the same for every policy at a condition
+//! sampling_steps = 0                # optional: 0 = the causal student (default)
+//!
+//! [bootstrap]                       # optional
+//! resamples = 2000                  # 1..=100000
+//! confidence = 0.95                 # (0, 1); also the Wilson intervals' level
+//! seed = 0                          # default: the suite seed
+//!
+//! [[tasks]]                         # optional overrides of a dataset manifest's task
+//! name = "pick_place"               # the manifest's task.name
+//! instruction = "put the red cube on the plate"
+//! success = ["the cube rests on the plate"]
+//! failure = ["the cube falls off the table"]
+//!
+//! [[policies]]                      # 1..=64
+//! name = "ckpt_1"
+//! episodes = "data/pick_place_ckpt_1"   # a dataset folder, or a list (one per task)
+//! dataset_policy = "ckpt_1"         # optional: the manifest policy to take episodes of
+//! reference_success_rate = 0.35     # optional; default: the episodes' ground truth
+//!
+//! [[gates]]
+//! kind = "no_regression"            # candidate not worse than baseline (exact McNemar)
+//! candidate = "ckpt_5"
+//! baseline = "ckpt_4"
+//! confidence = 0.95
+//! [[gates]]
+//! kind = "min_rank_agreement"       # metric = "spearman" | "kendall" | "pearson"
+//! metric = "spearman"
+//! min = 0.8
+//! [[gates]]
+//! kind = "max_mmrv"
+//! max = 0.1
+//! [[gates]]
+//! kind = "min_success"
+//! policy = "ckpt_5"
+//! min = 0.5
+//! ```
+//!
+//! Relative `episodes` paths resolve against the folder of the suite file (for a suite sent
+//! inline to the server: the server's suite folder). Every gate may also set `name`.
+//!
+//! Module map:
+//! - `file`: the file as written (serde, unchecked), whose field order is the canonical order.
+//! - `types`: the checked parts of a suite: policies, task overrides, gates.
+//! - `valid`: [`ValidSuite`], parsing, canonical text and identity.
+//! - `checks`: the per-section checks, each error naming its TOML key and limit.
+//!
+//! Identity: the suite's SHA-256 is taken over its *canonical text*, the parsed suite written
+//! back as TOML with a fixed key order and number format, so comments, whitespace and key order
+//! do not change it while any value (including a path as written) does.
+
+use std::path::{Path, PathBuf};
+
+use pelican_stats::BootstrapConfig;
+use sha2::{Digest, Sha256};
+
+use crate::validation::{FieldPath, ValidationError, check_count, check_in_range};
+
+mod checks;
+mod file;
+#[cfg(test)]
+mod tests;
+mod types;
+mod valid;
+
+pub use checks::check_identifier;
+pub use types::{Gate, RankMetric, SuiteGate, SuitePolicy, TaskOverride};
+pub use valid::ValidSuite;
+
+/// Largest suite text, in bytes (the API's limit on `suite_toml`).
+pub const MAX_SUITE_BYTES: usize = 1 << 20;
+/// Longest suite, policy, task or gate name, in bytes.
+pub const MAX_NAME_BYTES: usize = 128;
+/// Longest description, in bytes.
+pub const MAX_DESCRIPTION_BYTES: usize = 4096;
+/// Most policies in one suite.
+pub const MAX_POLICIES: usize = 64;
+/// Most dataset folders (tasks) per policy.
+pub const MAX_DATASETS: usize = 32;
+/// Most initial conditions per policy and dataset.
+pub const MAX_CONDITIONS: usize = 10_000;
+/// Most (policy, condition) work items in one run.
+pub const MAX_ITEMS: usize = 100_000;
+/// Most task overrides and gates.
+pub const MAX_TASKS: usize = 32;
+pub const MAX_GATES: usize = 64;
+/// Longest path, instruction and checklist entry, in bytes.
+pub const MAX_PATH_BYTES: usize = 4096;
+pub const MAX_INSTRUCTION_BYTES: usize = 2048;
+pub const MAX_CHECKLIST_ITEMS: usize = 16;
+pub const MAX_CHECKLIST_ITEM_BYTES: usize = 512;
+/// Default and largest bootstrap resamples.
+pub const DEFAULT_RESAMPLES: usize = 2000;
+pub const MAX_RESAMPLES: usize = 100_000;
+/// Default confidence of intervals and of the no-regression gate.
+pub const DEFAULT_CONFIDENCE: f64 = 0.95;
