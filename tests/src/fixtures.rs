@@ -159,3 +159,25 @@ pub fn initial_frame(size: u32) -> v1::Image {
         })),
     }
 }
+
+/// Writes a random tiny pixel-space world model (`pelican_models::pixel`, 64x64 frames run at
+/// 16x16) trained (so to speak) on [`TASKS`], with the layout `WorldModelHandle::load` reads.
+pub fn write_tiny_pixel_world_model(dir: &Path) {
+    let mut cfg = pelican_models::pixel::PixelConfig::test_tiny(TASKS.len());
+    cfg.frame_size = SIZE as usize;
+    cfg.work_size = 16;
+    let (varmap, _net) =
+        pelican_train::pixel::init_network(&cfg, 5, &Device::Cpu).expect("tiny pixel model");
+    // Random values everywhere, so the zero-initialised head and FiLM act as after training.
+    {
+        let data = varmap.data().lock().expect("varmap");
+        for var in data.values() {
+            let noise = Tensor::randn(0f32, 0.1, var.dims(), &Device::Cpu).expect("noise");
+            var.set(&(var.as_tensor() + noise).expect("add"))
+                .expect("set");
+        }
+    }
+    pelican_train::pixel::save_checkpoint(dir, &cfg, &varmap).expect("save the pixel model");
+    let table = serde_json::to_string(&TASKS).expect("task table");
+    std::fs::write(dir.join(TASKS_FILE), table).expect("tasks.json");
+}

@@ -88,7 +88,7 @@ impl PixelTrainConfig {
         if self.unroll == 0 {
             return Err(bad("unroll", "must be >= 1"));
         }
-        if !(self.lr > 0.0) || !(0.0..=1.0).contains(&self.final_lr_frac) {
+        if self.lr.is_nan() || self.lr <= 0.0 || !(0.0..=1.0).contains(&self.final_lr_frac) {
             return Err(bad("lr", "lr must be > 0 and final_lr_frac within [0, 1]"));
         }
         if self.checkpoint_every == 0 {

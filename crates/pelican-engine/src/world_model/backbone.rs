@@ -13,6 +13,7 @@ use std::time::{Duration, Instant};
 use image::RgbImage;
 
 use super::dit::DitBackbone;
+use super::pixel::PixelBackbone;
 use super::limits::ModelLimits;
 use super::request::ValidGenerateRollouts;
 use crate::backend::config::BackendConfig;
@@ -78,7 +79,7 @@ pub trait WorldModelBackbone: Send + 'static {
 pub const BACKBONE_KEY: &str = "backbone";
 
 /// The backbones this build knows, by their `config.json` name.
-pub const BACKBONES: &[&str] = &["dit"];
+pub const BACKBONES: &[&str] = &["dit", pelican_models::pixel::BACKBONE_TAG];
 
 pub(super) fn unavailable(dir: &Path, reason: impl std::fmt::Display) -> EngineError {
     EngineError::Unavailable {
@@ -111,6 +112,9 @@ pub fn load_backbone(
 ) -> Result<Box<dyn WorldModelBackbone>, EngineError> {
     match backbone_name(dir)?.as_str() {
         "dit" => Ok(Box::new(DitBackbone::load(dir, backend, max_batch)?)),
+        pelican_models::pixel::BACKBONE_TAG => {
+            Ok(Box::new(PixelBackbone::load(dir, backend, max_batch)?))
+        }
         other => Err(unavailable(
             dir,
             format!("backbone `{other}` is not built into this version (known: {BACKBONES:?})"),

@@ -118,6 +118,7 @@ impl DitBackbone {
             tasks,
             temporal_factor: tokenizer.temporal_factor(),
             spatial_factor: tokenizer.spatial_factor(),
+            frame_size: None,
         };
         let versions = vec![
             ModelVersion::of_dirs("world_model", &[dir])?,

@@ -13,6 +13,9 @@ pub struct ModelLimits {
     pub temporal_factor: usize,
     /// Pixels per latent token along each side (frame sides must be multiples).
     pub spatial_factor: usize,
+    /// The one frame size (square) the model takes, when it takes only one: the pixel-space
+    /// model pools and upsamples by a fixed factor. Cameras must match it.
+    pub frame_size: Option<u32>,
 }
 
 impl ModelLimits {
@@ -30,8 +33,15 @@ impl ModelLimits {
                     1 + 2 * r
                 )));
         }
-        let s = self.spatial_factor as u32;
         let (w, h) = request.initial_frame.dimensions();
+        if let Some(size) = self.frame_size
+            && (w, h) != (size, size)
+        {
+            return Err(FieldPath::root("initial_frame").error(format!(
+                "this world model takes {size}x{size} frames (a camera of that size), got {w}x{h}"
+            )));
+        }
+        let s = self.spatial_factor as u32;
         if !w.is_multiple_of(s) || !h.is_multiple_of(s) {
             return Err(FieldPath::root("initial_frame").error(format!(
                 "width and height must be multiples of {s} for the tokenizer, got {w}x{h}"
@@ -66,6 +76,7 @@ mod tests {
             tasks: vec!["pick".into()],
             temporal_factor: 4,
             spatial_factor: 8,
+            frame_size: None,
         };
         let emb = Embodiments::load(&pelican_embodiment::registry::bundled_robots_dir()).unwrap();
         let request = |rows: usize, instruction: &str| {
@@ -99,5 +110,45 @@ mod tests {
         }
         let err = limits.check(&request(5, "place")).unwrap_err();
         assert_eq!(err.field, "instruction");
+    }
+
+    #[test]
+    fn a_fixed_frame_size_is_enforced_and_any_row_count_from_two_passes() {
+        let limits = ModelLimits {
+            tasks: vec!["pick".into()],
+            temporal_factor: 1,
+            spatial_factor: 1,
+            frame_size: Some(64),
+        };
+        let emb = Embodiments::load(&pelican_embodiment::registry::bundled_robots_dir()).unwrap();
+        let request = |size: u32, rows: usize| {
+            let values = (0..rows)
+                .flat_map(|_| [0.0, -0.3, 0.0, -2.0, 0.0, 1.8, 0.8, 0.03])
+                .collect();
+            ValidGenerateRollouts::new(
+                &emb,
+                RolloutsInput {
+                    initial_frame: RgbImage::new(size, size),
+                    instruction: "pick".into(),
+                    robot: "franka_panda".into(),
+                    camera: CameraInput::Spec(scaled_camera(&emb, size)),
+                    candidates: vec![TrajectoryInput {
+                        layout: Some(crate::embodiment::Layout::UrdfJointOrder),
+                        row_width: 8,
+                        values,
+                        clamp_to_limits: false,
+                    }],
+                    seed: 0,
+                    sampling_steps: 0,
+                },
+            )
+            .unwrap()
+        };
+        for rows in [2, 3, 17] {
+            assert_eq!(limits.check(&request(64, rows)).unwrap(), 0, "{rows} rows");
+        }
+        let err = limits.check(&request(32, 5)).unwrap_err();
+        assert_eq!(err.field, "initial_frame");
+        assert!(err.to_string().contains("64x64"), "{err}");
     }
 }

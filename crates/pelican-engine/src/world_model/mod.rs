@@ -1,12 +1,13 @@
 //! The world-model rollout job (report Sec. 3, 3.4): from one initial frame and `M` candidate
 //! action trajectories, predict each candidate's frames, handing each over as soon as it is
-//! finished. The network is a [`WorldModelBackbone`] (the report's latent DiT today; a
-//! pixel-space convolutional model plugs in behind the same trait) running on the shared
-//! backend worker's thread (`crate::backend`).
+//! finished. The network is a [`WorldModelBackbone`] (the report's latent DiT, or the
+//! pixel-space convolutional model; docs/ARCHITECTURE.md, "World-model backbones") running on
+//! the shared backend worker's thread (`crate::backend`).
 //!
 //! Frame count: the DiT's tokenizer groups `1 + 4 k` frames into `1 + k` latents (temporal
-//! factor 4), so a trajectory needs `1 + 4 k` rows (k >= 1); the rollout returns one frame per
-//! row, frame 0 being the decoded initial frame.
+//! factor 4), so a trajectory needs `1 + 4 k` rows (k >= 1); the pixel-space model predicts one
+//! frame per step and takes any count from 2. The rollout returns one frame per row, frame 0
+//! being the (decoded) initial frame.
 //!
 //! Module map:
 //! - [`request`]: [`RolloutsInput`] -> [`ValidGenerateRollouts`], the model-independent checks.
@@ -14,6 +15,7 @@
 //! - [`backbone`]: [`WorldModelBackbone`], [`RolloutJob`], [`FinishedCandidate`] and
 //!   [`load_backbone`], the dispatch on the checkpoint's `config.json`.
 //! - [`dit`]: [`DitBackbone`], the latent DiT and its tokenizer, and its folder layout.
+//! - [`pixel`]: [`PixelBackbone`], the pixel-space convolutional model, and its folder layout.
 //! - [`handle`]: [`WorldModelHandle`] on the shared worker, and [`RolloutStream`].
 //! - [`frames`]: RGB8 frames <-> tokenizer tensors.
 
@@ -22,6 +24,7 @@ pub mod dit;
 pub mod frames;
 pub mod handle;
 pub mod limits;
+pub mod pixel;
 pub mod request;
 
 pub use backbone::{
@@ -31,6 +34,7 @@ pub use dit::DitBackbone;
 pub use frames::{frames_to_tensor, tensor_to_frames};
 pub use handle::{RolloutStream, WorldModelHandle, WorldModelQueueConfig};
 pub use limits::ModelLimits;
+pub use pixel::PixelBackbone;
 pub use request::{RolloutsInput, ValidGenerateRollouts};
 
 /// Most candidates in one request.

@@ -206,7 +206,7 @@ pub fn measure(
         |x| x.cube_error_px,
     ));
     rows.extend(row(
-        "world model, another checkpoint's actions (control)",
+        "world model, shuffled checkpoints' actions (control)",
         o,
         |x| Some(&x.shuffled),
         |_| None,
@@ -303,7 +303,7 @@ pub fn sections(d: &Diagnostics, fidelity: &Fidelity) -> Vec<Section> {
          the candidates of one state, averaged over the {} selection states whose pool holds both \
          outcomes. Shuffled-action control: every candidate (or checkpoint) is imagined with \
          another's actions and graded by its own outcome, so a method whose choice follows the \
-         imagined outcome of the actions falls to chance under it.",
+         imagined outcome of the actions falls to chance under it (checkpoints: a seeded permutation per condition; candidates: each imagined with the next one's actions).",
         a.states_with_both_outcomes
     )));
     let mut t = Table::new(["measure", "actions as given", "shuffled actions", "chance"]);
@@ -394,13 +394,22 @@ mod tests {
     }
 
     #[test]
-    fn shuffled_sources_are_never_the_policy_itself_and_cover_the_others() {
+    fn shuffled_sources_permute_the_checkpoints_and_mix_them_over_conditions() {
         use super::super::policy_eval::shuffled_source;
-        for k in 0..5 {
-            let sources: std::collections::BTreeSet<usize> =
-                (0..8).map(|c| shuffled_source(k, c, 5)).collect();
-            assert!(!sources.contains(&k));
-            assert_eq!(sources.len(), 4);
+        let mut counts = [[0usize; 5]; 5];
+        for c in 0..500 {
+            let mut seen: Vec<usize> = (0..5).map(|k| shuffled_source(k, c, 5, 3)).collect();
+            for (k, &src) in seen.iter().enumerate() {
+                counts[k][src] += 1;
+            }
+            seen.sort_unstable();
+            assert_eq!(seen, vec![0, 1, 2, 3, 4], "a permutation per condition");
         }
+        for row in counts {
+            for n in row {
+                assert!((60..=140).contains(&n), "uneven mixing {row:?}");
+            }
+        }
+        assert_eq!(shuffled_source(2, 7, 5, 3), shuffled_source(2, 7, 5, 3));
     }
 }

@@ -219,13 +219,22 @@ pub async fn imagine(
 }
 
 /// Index of the checkpoint whose actions stand in for checkpoint `k` at condition `c` in the
-/// shuffled-action control: never `k` itself, and over conditions every other checkpoint in
-/// turn, so each checkpoint's shuffled estimate mixes the others' actions.
-pub fn shuffled_source(k: usize, c: usize, policies: usize) -> usize {
-    if policies < 2 {
-        return k;
+/// shuffled-action control: a seeded uniform permutation of the checkpoints per condition, so
+/// over conditions every checkpoint is imagined with every checkpoint's actions equally often
+/// and its shuffled estimate carries no information about its own actions (chance agreement).
+pub fn shuffled_source(k: usize, c: usize, policies: usize, seed: u64) -> usize {
+    let mut order: Vec<usize> = (0..policies).collect();
+    let mut state = seed ^ (c as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ 0x5EED_5A11;
+    // Fisher-Yates with SplitMix64 draws.
+    for i in (1..policies).rev() {
+        state = state.wrapping_add(0x9E37_79B9_7F4A_7C15);
+        let mut z = state;
+        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+        z ^= z >> 31;
+        order.swap(i, (z % (i as u64 + 1)) as usize);
     }
-    (k + 1 + c % (policies - 1)) % policies
+    order[k]
 }
 
 pub async fn run(
@@ -259,7 +268,7 @@ pub async fn run(
         )
         .await?;
         let shuffled_trajectories: Vec<Vec<Vec<f64>>> = (0..policies.len())
-            .map(|k| trajectories[shuffled_source(k, c, policies.len())].clone())
+            .map(|k| trajectories[shuffled_source(k, c, policies.len(), seed)].clone())
             .collect();
         let shuffled = imagine(
             clients,

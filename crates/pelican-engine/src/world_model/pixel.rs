@@ -1,0 +1,202 @@
+//! The pixel-space convolutional world model (`pelican_models::pixel`) as a
+//! [`WorldModelBackbone`] (docs/ARCHITECTURE.md, "World-model backbones"): render each
+//! candidate's action video at the camera's size, pack its rows into the unified layout, and
+//! roll all candidates out batched from the first frame, one frame at a time; each candidate is
+//! handed over as soon as its batch is done. No tokenizer: frames stay pixels.
+//!
+//! Checkpoint folder layout:
+//!
+//! ```text
+//! DIR/
+//!   config.json           PixelConfig, with "backbone": "pixel_unet"
+//!   model.safetensors     the network's weights
+//!   tasks.json            ["instruction of task 0", ...]
+//! ```
+
+use std::path::Path;
+use std::time::{Duration, Instant};
+
+use image::RgbImage;
+use pelican_embodiment::{ActionRows, Clamp, UNIFIED_DIM, render_action_video};
+use pelican_models::pixel::{
+    PixelCandidate, PixelRolloutOptions, PixelRolloutRequest, PixelWorldModel,
+};
+use pelican_models::world_model::WorldModelError;
+
+use super::TASKS_FILE;
+use super::backbone::{
+    FinishedCandidate, RolloutJob, RolloutTimings, WorldModelBackbone, unavailable,
+};
+use super::limits::ModelLimits;
+use crate::backend::config::BackendConfig;
+use crate::components::Component;
+use crate::error::EngineError;
+use crate::model_version::ModelVersion;
+
+/// The pixel-space model and what it accepts.
+pub struct PixelBackbone {
+    model: PixelWorldModel,
+    max_batch: usize,
+    limits: ModelLimits,
+    versions: Vec<ModelVersion>,
+}
+
+impl PixelBackbone {
+    /// Loads the checkpoint on `backend`'s device, candidates batched `max_batch` at a time.
+    pub fn load(
+        dir: &Path,
+        backend: &BackendConfig,
+        max_batch: usize,
+    ) -> Result<Self, EngineError> {
+        let (device, _dtype) = backend.resolve(Component::WorldModel)?;
+        let model = PixelWorldModel::load(dir, &device).map_err(|e| unavailable(dir, e))?;
+        let cfg = model.config();
+        if cfg.action_dim != UNIFIED_DIM {
+            return Err(unavailable(
+                dir,
+                format!(
+                    "action_dim is {}, the service packs actions into the unified {UNIFIED_DIM}-d layout",
+                    cfg.action_dim
+                ),
+            ));
+        }
+        let path = dir.join(TASKS_FILE);
+        let text = std::fs::read_to_string(&path).map_err(|e| unavailable(&path, e))?;
+        let tasks: Vec<String> =
+            serde_json::from_str(&text).map_err(|e| unavailable(&path, e))?;
+        if tasks.len() != cfg.num_tasks {
+            return Err(unavailable(
+                &path,
+                format!(
+                    "{} instructions for a task table of {}",
+                    tasks.len(),
+                    cfg.num_tasks
+                ),
+            ));
+        }
+        let limits = ModelLimits {
+            tasks,
+            // One frame per step: any row count from 2 on (1 + 1 k, k >= 1).
+            temporal_factor: 1,
+            spatial_factor: 1,
+            frame_size: Some(cfg.frame_size as u32),
+        };
+        let versions = vec![ModelVersion::of_dirs("world_model", &[dir])?];
+        Ok(Self {
+            model,
+            max_batch: max_batch.max(1),
+            limits,
+            versions,
+        })
+    }
+}
+
+impl WorldModelBackbone for PixelBackbone {
+    fn name(&self) -> &'static str {
+        "pixel"
+    }
+
+    fn limits(&self) -> &ModelLimits {
+        &self.limits
+    }
+
+    fn versions(&self) -> &[ModelVersion] {
+        &self.versions
+    }
+
+    fn run(
+        &self,
+        job: &RolloutJob,
+        emit: &mut dyn FnMut(FinishedCandidate) -> Result<(), EngineError>,
+    ) -> Result<(), EngineError> {
+        let queued = job.submitted.elapsed();
+        if job.deadline.is_some_and(|d| Instant::now() >= d) {
+            return Err(EngineError::DeadlineExceeded {
+                stage: "world-model queue".into(),
+            });
+        }
+        let request = &job.request;
+        let started = Instant::now();
+        let mut videos: Vec<Vec<u8>> = Vec::with_capacity(request.num_candidates());
+        let mut joints: Vec<Vec<f32>> = Vec::with_capacity(request.num_candidates());
+        for rows in request.candidate_rows() {
+            let frames = render_action_video(
+                request.robot(),
+                request.camera(),
+                ActionRows::Native(rows),
+                Clamp::Reject,
+            )
+            .map_err(|e| EngineError::Internal(format!("rendering validated rows: {e}")))?;
+            videos.push(frames.iter().flat_map(|f| f.as_raw().iter().copied()).collect());
+            let unified = request
+                .robot()
+                .mapping()
+                .pack(request.robot().model(), rows, Clamp::Reject)
+                .map_err(|e| EngineError::Internal(format!("packing validated rows: {e}")))?;
+            joints.push(unified.iter().flatten().map(|&v| v as f32).collect());
+        }
+        let render = started.elapsed();
+        let candidates: Vec<PixelCandidate<'_>> = videos
+            .iter()
+            .zip(&joints)
+            .map(|(v, j)| PixelCandidate {
+                action_video: v,
+                joints: j,
+            })
+            .collect();
+        let pixel_request = PixelRolloutRequest {
+            first_frame: request.initial_frame().as_raw(),
+            candidates: &candidates,
+            frames: request.rows(),
+            task: job.task,
+        };
+        let options = PixelRolloutOptions {
+            max_batch: self.max_batch,
+            deadline: job.deadline,
+            cancel: Some(job.cancel.clone()),
+        };
+        let s = self.model.config().frame_size as u32;
+        let rollout_started = Instant::now();
+        let mut stopped_by_emit: Option<EngineError> = None;
+        let result = self.model.rollout(&pixel_request, &options, &mut |done| {
+            let frames = done
+                .frames
+                .into_iter()
+                .map(|raw| {
+                    RgbImage::from_raw(s, s, raw).ok_or(WorldModelError::Input {
+                        field: "frames",
+                        reason: "a predicted frame has the wrong size".into(),
+                    })
+                })
+                .collect::<Result<Vec<_>, _>>()?;
+            let finished = FinishedCandidate {
+                index: done.index,
+                frames,
+                timings: RolloutTimings {
+                    queued,
+                    render,
+                    encode: Duration::ZERO,
+                    rollout: rollout_started.elapsed(),
+                    decode: Duration::ZERO,
+                },
+            };
+            emit(finished).map_err(|e| {
+                stopped_by_emit = Some(e);
+                WorldModelError::Cancelled { steps_done: 0 }
+            })
+        });
+        match (result, stopped_by_emit) {
+            (Ok(()), _) => Ok(()),
+            (Err(_), Some(e)) => Err(e),
+            (Err(WorldModelError::Cancelled { .. }), None) => Err(EngineError::Cancelled {
+                stage: "rollout".into(),
+            }),
+            (Err(WorldModelError::DeadlineExceeded { .. }), None) => {
+                Err(EngineError::DeadlineExceeded {
+                    stage: "rollout".into(),
+                })
+            }
+            (Err(other), None) => Err(EngineError::Internal(format!("world model: {other}"))),
+        }
+    }
+}
