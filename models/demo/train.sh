@@ -13,20 +13,39 @@ mkdir -p "$DATA" "$LOGS"
 
 cargo build --release -p pelican-cli
 
-# 1. Reference-world episodes (disjoint seed ranges per split).
+# 1. Reference-world episodes (disjoint seed ranges per split), every policy of the mix
+#    (the five checkpoints, the Best-of-N candidate sampler and near-miss grasps), both outcomes.
 [ -f "$DATA/train/manifest.json" ] ||
   $BIN sim generate --task pick_place --episodes 2400 --split train --out "$DATA/train"
+[ -f "$DATA/train_pixel/manifest.json" ] ||
+  $BIN sim generate --task pick_place --episodes 3000 --split train --policy all \
+    --out "$DATA/train_pixel"
 [ -f "$DATA/validation/manifest.json" ] ||
   $BIN sim generate --task pick_place --episodes 300 --split validation --out "$DATA/validation"
 
-# 2. World model: patch tokenizer fitted on the episodes, then bidirectional flow matching,
-#    causal teacher forcing and 4-step ODE distillation (report Sec. 3.1 and 3.4).
+# 2. The embedded default world model: the pixel-space convolutional backbone (one-step
+#    regression weighted on changing pixels, noise on the conditioning frame; see
+#    docs/ARCHITECTURE.md). One thread and a malloc that keeps its pages measured fastest on
+#    2 cores (glibc otherwise returns and re-faults the large activation buffers every step).
+RAYON_NUM_THREADS=1 MALLOC_MMAP_THRESHOLD_=4000000000 MALLOC_TRIM_THRESHOLD_=4000000000 \
+  MALLOC_TOP_PAD_=200000000 \
+  $BIN train world-model --config $OUT/world_model_pixel_train.json \
+    --episodes "$DATA/train_pixel" --out "$DATA/world_model_pixel" \
+    2>&1 | tee "$LOGS/world_model_pixel.log"
+mkdir -p $OUT/world_model
+cp "$DATA"/world_model_pixel/{config.json,model.safetensors,tasks.json} $OUT/world_model/
+chmod 644 $OUT/world_model/*
+cp "$DATA/world_model_pixel/loss_log.jsonl" "$LOGS/world_model_pixel.loss.jsonl"
+
+# 2b. The report's latent DiT, kept beside it for the side-by-side measurement: patch
+#     tokenizer fitted on the episodes, then bidirectional flow matching, causal teacher
+#     forcing and 4-step ODE distillation (report Sec. 3.1 and 3.4).
 $BIN train world-model --config $OUT/world_model_train.json --episodes "$DATA/train" \
   --out "$DATA/world_model" 2>&1 | tee "$LOGS/world_model.log"
 LAST=$(ls -d "$DATA"/world_model/*_ode_distillation)
-mkdir -p $OUT/world_model
-cp "$LAST"/{config.json,model.safetensors,buffers.safetensors,tasks.json} $OUT/world_model/
-rm -rf $OUT/world_model/tokenizer && cp -r "$LAST/tokenizer" $OUT/world_model/tokenizer
+mkdir -p $OUT/world_model_dit
+cp "$LAST"/{config.json,model.safetensors,buffers.safetensors,tasks.json} $OUT/world_model_dit/
+rm -rf $OUT/world_model_dit/tokenizer && cp -r "$LAST/tokenizer" $OUT/world_model_dit/tokenizer
 for stage in "$DATA"/world_model/*_*/; do
   [ -f "$stage/loss_log.jsonl" ] && cp "$stage/loss_log.jsonl" "$LOGS/world_model_$(basename "$stage").loss.jsonl"
 done

@@ -118,12 +118,9 @@ fn provenance_differences(manifest: &serde_json::Value) -> Vec<String> {
     problems
 }
 
-/// The rule, on the committed report. Ignored until `reports/demo` is regenerated on the
-/// committed models by a `pelican demo` that writes per-file hashes (the committed report
-/// predates them and names an older evaluator); then remove the `ignore`.
+/// The rule, on the committed report: regenerate `reports/demo` (`cargo run --release -p
+/// pelican-cli -- demo` from the repository root) whenever `models/demo` changes.
 #[test]
-#[ignore = "reports/demo predates per-file hashes: regenerate it with `cargo run --release -p \
-            pelican-cli -- demo --out reports/demo` from the repository root, then un-ignore"]
 fn committed_demo_report_names_the_committed_model_files() {
     let path = repo().join("reports/demo/manifest.json");
     let manifest: serde_json::Value =

@@ -65,6 +65,8 @@ fn world_model(args: TrainWorldModelArgs) -> Result<(), CliError> {
         )
         .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
     );
+    // A line on stderr every few seconds when no terminal shows the bar (CI logs).
+    let _heartbeat = crate::progress::heartbeat(&bar, "pelican train world-model");
     let mut done_before = 0u64;
     let mut current_stage = "";
     let mut last_loss = None;
@@ -223,6 +225,8 @@ fn evaluator(args: TrainEvaluatorArgs) -> Result<(), CliError> {
         .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
     );
     bar.set_position(start_step);
+    // A line on stderr every few seconds when no terminal shows the bar (CI logs).
+    let _heartbeat = crate::progress::heartbeat(&bar, "pelican train evaluator");
     let mut recent: std::collections::VecDeque<f64> = std::collections::VecDeque::new();
     let mut step_seconds = Vec::new();
     trainer
