@@ -1,7 +1,7 @@
 //! Chunk tools: resampling a policy's action chunk to the frame count the world model renders
 //! (report Sec. 4.8: "each chunk is interpolated to 21 configurations, including the current
 //! configuration at the conditioning frame") and the inputs of the action-value encoder
-//! (report Sec. 3.3, DESIGN.md "Action-value encoding": s = a_0, delta_t = (a_t - a_{t-1}) * eta,
+//! (report Sec. 3.3, docs/ARCHITECTURE.md "Contracts", action-value encoding: s = a_0, delta_t = (a_t - a_{t-1}) * eta,
 //! deltas grouped in chunks of r_t).
 
 use crate::error::{Result, invalid};

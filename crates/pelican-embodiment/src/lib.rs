@@ -1,4 +1,4 @@
-//! Embodiment layer of pelican (report Sec. 3.2 and Sec. 4.9; DESIGN.md "Contracts").
+//! Embodiment layer of pelican (report Sec. 3.2 and Sec. 4.9; docs/ARCHITECTURE.md "Contracts").
 //!
 //! Turns robot configurations into the two synchronized action conditions of the world model:
 //! the 28-d unified action value and the camera-aligned, URDF-rendered skeleton action video.

@@ -1,4 +1,4 @@
-//! Statistics behind Pelican-Sim's evaluation reports (report Sec. 4.5-4.7, DESIGN.md
+//! Statistics behind Pelican-Sim's evaluation reports (report Sec. 4.5-4.7, docs/ARCHITECTURE.md
 //! "Ranking metrics" and "Selection metrics").
 //!
 //! Every statistic is checked against an independent reference (scipy, scikit-learn,

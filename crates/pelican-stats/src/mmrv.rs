@@ -1,5 +1,5 @@
 //! Mean Maximum Rank Violation and mean absolute error between estimated and reference
-//! success rates (report Sec. 4.6, DESIGN.md "Ranking metrics").
+//! success rates (report Sec. 4.6, docs/ARCHITECTURE.md "Contracts").
 //!
 //! MMRV is SimplerEnv's definition:
 //! `MMRV = (1/K) sum_i max_j |r_i - r_j| * 1[(s_i > s_j) != (r_i > r_j)]`

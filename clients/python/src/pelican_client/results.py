@@ -1,7 +1,7 @@
 """Plain dataclasses for the server's answers, built from the response messages.
 
 Absent optional messages become ``None``: a correlation the server leaves out is undefined
-(constant input), never 0 (DESIGN.md "Ranking metrics"), and scores of a candidate that did not
+(constant input), never 0 (docs/ARCHITECTURE.md "Contracts"), and scores of a candidate that did not
 finish within the budget are ``None``.
 """
 
