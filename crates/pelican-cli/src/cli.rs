@@ -160,6 +160,9 @@ pub struct DemoArgs {
     /// The report's sizes: 100 conditions per checkpoint and 100 selection states.
     #[arg(long)]
     pub full: bool,
+    /// Seed of the run: picks the test conditions and selection states (seed 0: the first of
+    /// the test split; each other seed its own set of 1,000 seeds on), the request seeds and
+    /// the bootstrap.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
 }

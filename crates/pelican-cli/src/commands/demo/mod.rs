@@ -138,7 +138,7 @@ async fn run_async(args: DemoArgs) -> Result<(), CliError> {
             reason: "must all be at least 1".into(),
         });
     }
-    let world = world::ReferenceWorld::new(&args.task)?;
+    let world = world::ReferenceWorld::new(&args.task, sizes.seed)?;
     let (channel, server) = match &args.server {
         Some(addr) => (connect(addr).await?, None),
         None => {

@@ -16,6 +16,11 @@ use crate::error::CliError;
 /// Selection states come from the second half of the test seed range, so they never repeat a
 /// policy-evaluation condition.
 const SELECTION_OFFSET: u64 = 500_000;
+/// Test-split seeds between the condition sets of consecutive demo seeds: demo seed `s` draws
+/// its conditions from `(s mod CONDITION_SETS) * CONDITION_STRIDE` on (seed 0: the first ones),
+/// so another seed measures on conditions the models were never judged on.
+const CONDITION_STRIDE: u64 = 1000;
+const CONDITION_SETS: u64 = SELECTION_OFFSET / CONDITION_STRIDE - 1;
 
 fn sim(e: pelican_sim::SimError) -> CliError {
     CliError::Model(format!("reference world: {e}"))
@@ -40,10 +45,12 @@ pub struct ReferenceWorld {
     checklist: Checklist,
     checkpoints: Vec<NamedPolicy>,
     sampler: CandidateSampler,
+    /// First test-split index of this demo seed's conditions.
+    condition_offset: u64,
 }
 
 impl ReferenceWorld {
-    pub fn new(task: &str) -> Result<Self, CliError> {
+    pub fn new(task: &str, seed: u64) -> Result<Self, CliError> {
         let kind = TaskKind::parse(task).map_err(|e| CliError::Input {
             path: PathBuf::from("--task"),
             reason: e.to_string(),
@@ -58,6 +65,7 @@ impl ReferenceWorld {
             task,
             checkpoints: checkpoints(),
             sampler: CandidateSampler::default(),
+            condition_offset: (seed % CONDITION_SETS) * CONDITION_STRIDE,
         })
     }
 
@@ -94,12 +102,12 @@ impl ReferenceWorld {
 
     /// Policy-evaluation condition `i` (test split).
     pub fn test_condition(&self, i: usize) -> Result<Condition, CliError> {
-        self.condition(i as u64)
+        self.condition(self.condition_offset + i as u64)
     }
 
     /// Best-of-N state `i` (test split, second half).
     pub fn selection_condition(&self, i: usize) -> Result<Condition, CliError> {
-        self.condition(SELECTION_OFFSET + i as u64)
+        self.condition(SELECTION_OFFSET + self.condition_offset + i as u64)
     }
 
     /// The 17 rows (current configuration first) checkpoint `k` commands from `condition`,
