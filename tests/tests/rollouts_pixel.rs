@@ -83,7 +83,11 @@ async fn the_pixel_backbone_streams_rollouts_steered_by_the_actions() {
         for (_, frames) in &out {
             assert_eq!(frames.len(), rows);
             assert_eq!(frames[0], first.rgb8, "frame 0 is the observation");
-            assert_ne!(frames[rows - 1], first.rgb8, "the model predicts, not copies");
+            assert_ne!(
+                frames[rows - 1],
+                first.rgb8,
+                "the model predicts, not copies"
+            );
         }
         assert_ne!(
             out[0].1[rows - 1],
@@ -102,7 +106,9 @@ async fn the_pixel_backbone_streams_rollouts_steered_by_the_actions() {
     let status = generate(&mut client, bad).await.unwrap_err();
     assert_eq!(status.code(), Code::InvalidArgument, "{status:?}");
     assert!(status.message().contains("`initial_frame`"), "{status:?}");
-    let status = generate(&mut client, request(&emb, 1, 1)).await.unwrap_err();
+    let status = generate(&mut client, request(&emb, 1, 1))
+        .await
+        .unwrap_err();
     assert_eq!(status.code(), Code::InvalidArgument, "{status:?}");
     server.shutdown().await.unwrap();
 }

@@ -13,8 +13,8 @@ use std::time::{Duration, Instant};
 use image::RgbImage;
 
 use super::dit::DitBackbone;
-use super::pixel::PixelBackbone;
 use super::limits::ModelLimits;
+use super::pixel::PixelBackbone;
 use super::request::ValidGenerateRollouts;
 use crate::backend::config::BackendConfig;
 use crate::components::Component;

@@ -62,8 +62,7 @@ impl PixelBackbone {
         }
         let path = dir.join(TASKS_FILE);
         let text = std::fs::read_to_string(&path).map_err(|e| unavailable(&path, e))?;
-        let tasks: Vec<String> =
-            serde_json::from_str(&text).map_err(|e| unavailable(&path, e))?;
+        let tasks: Vec<String> = serde_json::from_str(&text).map_err(|e| unavailable(&path, e))?;
         if tasks.len() != cfg.num_tasks {
             return Err(unavailable(
                 &path,
@@ -127,7 +126,12 @@ impl WorldModelBackbone for PixelBackbone {
                 Clamp::Reject,
             )
             .map_err(|e| EngineError::Internal(format!("rendering validated rows: {e}")))?;
-            videos.push(frames.iter().flat_map(|f| f.as_raw().iter().copied()).collect());
+            videos.push(
+                frames
+                    .iter()
+                    .flat_map(|f| f.as_raw().iter().copied())
+                    .collect(),
+            );
             let unified = request
                 .robot()
                 .mapping()
