@@ -9,6 +9,8 @@
 
 use candle_core::{CpuStorage, CustomOp1, Layout, Result, Shape, Tensor};
 
+use crate::ops::fused::contiguous_f32;
+
 /// `[B, H, W, C]` -> `[B, H, W, 9 C]`; slot `k = 3 dy + dx` holds pixel `(y + dy - 1, x + dx - 1)`.
 #[derive(Debug, Clone, Copy)]
 struct Im2Col3x3;
@@ -17,16 +19,6 @@ struct Im2Col3x3;
 /// onto the pixel it was copied from.
 #[derive(Debug, Clone, Copy)]
 struct Col2Im3x3;
-
-fn contiguous_f32<'a>(storage: &'a CpuStorage, layout: &Layout, op: &str) -> Result<&'a [f32]> {
-    let CpuStorage::F32(data) = storage else {
-        candle_core::bail!("{op}: only f32 is supported");
-    };
-    match layout.contiguous_offsets() {
-        Some((start, end)) => Ok(&data[start..end]),
-        None => candle_core::bail!("{op}: input must be contiguous"),
-    }
-}
 
 /// Neighbour of `(y, x)` at slot offset `(dy, dx)` in `0..3`, if inside the image.
 #[inline]
