@@ -1,5 +1,7 @@
 //! Training stages, checkpoints and resume on CPU with the tiny config (report Sec. 3.1, 3.4).
 
+// The same helpers the model crate's world-model tests use (one copy, in pelican-models).
+#[path = "../../pelican-models/tests/world_model_common/mod.rs"]
 mod world_model_common;
 
 use candle_core::{Device, Tensor};

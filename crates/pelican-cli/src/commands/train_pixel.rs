@@ -86,10 +86,8 @@ pub fn run(args: &TrainWorldModelArgs, value: &serde_json::Value) -> Result<(), 
                 ),
             ));
         }
-        let (fb, jb) = (
-            frames * s * s * 3,
-            frames * set.unified.len() / (set.episodes * frames).max(1),
-        );
+        // Per episode: frames of RGB (and of action video), and the unified rows.
+        let (fb, jb) = (frames * s * s * 3, set.unified.len() / set.episodes.max(1));
         for e in 0..set.episodes {
             data.push(
                 &cfg.model,

@@ -70,6 +70,36 @@ mod tests {
     use crate::world_model::RolloutsInput;
     use crate::world_model::request::tests::scaled_camera;
 
+    /// A one-candidate Panda request with `rows` rows from a `size` x `size` frame.
+    fn request(
+        emb: &Embodiments,
+        size: u32,
+        rows: usize,
+        instruction: &str,
+    ) -> ValidGenerateRollouts {
+        let values = (0..rows)
+            .flat_map(|_| [0.0, -0.3, 0.0, -2.0, 0.0, 1.8, 0.8, 0.03])
+            .collect();
+        ValidGenerateRollouts::new(
+            emb,
+            RolloutsInput {
+                initial_frame: RgbImage::new(size, size),
+                instruction: instruction.into(),
+                robot: "franka_panda".into(),
+                camera: CameraInput::Spec(scaled_camera(emb, size)),
+                candidates: vec![TrajectoryInput {
+                    layout: Some(crate::embodiment::Layout::UrdfJointOrder),
+                    row_width: 8,
+                    values,
+                    clamp_to_limits: false,
+                }],
+                seed: 0,
+                sampling_steps: 0,
+            },
+        )
+        .unwrap()
+    }
+
     #[test]
     fn row_counts_follow_the_temporal_factor() {
         let limits = ModelLimits {
@@ -79,36 +109,13 @@ mod tests {
             frame_size: None,
         };
         let emb = Embodiments::load(&pelican_embodiment::registry::bundled_robots_dir()).unwrap();
-        let request = |rows: usize, instruction: &str| {
-            let values = (0..rows)
-                .flat_map(|_| [0.0, -0.3, 0.0, -2.0, 0.0, 1.8, 0.8, 0.03])
-                .collect();
-            ValidGenerateRollouts::new(
-                &emb,
-                RolloutsInput {
-                    initial_frame: RgbImage::new(64, 64),
-                    instruction: instruction.into(),
-                    robot: "franka_panda".into(),
-                    camera: CameraInput::Spec(scaled_camera(&emb, 64)),
-                    candidates: vec![TrajectoryInput {
-                        layout: Some(crate::embodiment::Layout::UrdfJointOrder),
-                        row_width: 8,
-                        values,
-                        clamp_to_limits: false,
-                    }],
-                    seed: 0,
-                    sampling_steps: 0,
-                },
-            )
-            .unwrap()
-        };
-        assert_eq!(limits.check(&request(5, "pick")).unwrap(), 0);
-        assert_eq!(limits.check(&request(9, "pick")).unwrap(), 0);
+        assert_eq!(limits.check(&request(&emb, 64, 5, "pick")).unwrap(), 0);
+        assert_eq!(limits.check(&request(&emb, 64, 9, "pick")).unwrap(), 0);
         for rows in [1, 4, 6] {
-            let err = limits.check(&request(rows, "pick")).unwrap_err();
+            let err = limits.check(&request(&emb, 64, rows, "pick")).unwrap_err();
             assert_eq!(err.field, "candidates[0].values", "{rows} rows");
         }
-        let err = limits.check(&request(5, "place")).unwrap_err();
+        let err = limits.check(&request(&emb, 64, 5, "place")).unwrap_err();
         assert_eq!(err.field, "instruction");
     }
 
@@ -121,33 +128,14 @@ mod tests {
             frame_size: Some(64),
         };
         let emb = Embodiments::load(&pelican_embodiment::registry::bundled_robots_dir()).unwrap();
-        let request = |size: u32, rows: usize| {
-            let values = (0..rows)
-                .flat_map(|_| [0.0, -0.3, 0.0, -2.0, 0.0, 1.8, 0.8, 0.03])
-                .collect();
-            ValidGenerateRollouts::new(
-                &emb,
-                RolloutsInput {
-                    initial_frame: RgbImage::new(size, size),
-                    instruction: "pick".into(),
-                    robot: "franka_panda".into(),
-                    camera: CameraInput::Spec(scaled_camera(&emb, size)),
-                    candidates: vec![TrajectoryInput {
-                        layout: Some(crate::embodiment::Layout::UrdfJointOrder),
-                        row_width: 8,
-                        values,
-                        clamp_to_limits: false,
-                    }],
-                    seed: 0,
-                    sampling_steps: 0,
-                },
-            )
-            .unwrap()
-        };
         for rows in [2, 3, 17] {
-            assert_eq!(limits.check(&request(64, rows)).unwrap(), 0, "{rows} rows");
+            assert_eq!(
+                limits.check(&request(&emb, 64, rows, "pick")).unwrap(),
+                0,
+                "{rows} rows"
+            );
         }
-        let err = limits.check(&request(32, 5)).unwrap_err();
+        let err = limits.check(&request(&emb, 32, 5, "pick")).unwrap_err();
         assert_eq!(err.field, "initial_frame");
         assert!(err.to_string().contains("64x64"), "{err}");
     }

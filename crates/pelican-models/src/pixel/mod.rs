@@ -19,6 +19,6 @@ pub mod net;
 pub use config::{BACKBONE_TAG, PixelConfig};
 pub use model::{
     PixelCandidate, PixelRollout, PixelRolloutOptions, PixelRolloutRequest, PixelWorldModel,
-    is_pixel_checkpoint, read_config,
+    read_config,
 };
 pub use net::PixelUnet;

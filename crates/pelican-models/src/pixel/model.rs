@@ -81,20 +81,7 @@ pub fn read_config(dir: &Path) -> Result<PixelConfig> {
     Ok(cfg)
 }
 
-/// Whether `DIR/config.json` names the pixel-space backbone.
-pub fn is_pixel_checkpoint(dir: &Path) -> bool {
-    std::fs::read_to_string(dir.join(CONFIG_FILE))
-        .ok()
-        .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok())
-        .is_some_and(|v| v["backbone"] == super::config::BACKBONE_TAG)
-}
-
 impl PixelWorldModel {
-    /// Wraps a network (e.g. one being trained, for validation rollouts).
-    pub fn from_net(net: PixelUnet, device: Device) -> Self {
-        Self { net, device }
-    }
-
     /// Loads a checkpoint folder.
     pub fn load(dir: &Path, device: &Device) -> Result<Self> {
         let cfg = read_config(dir)?;
@@ -118,10 +105,6 @@ impl PixelWorldModel {
 
     pub fn config(&self) -> &PixelConfig {
         self.net.config()
-    }
-
-    pub fn net(&self) -> &PixelUnet {
-        &self.net
     }
 
     /// Rolls out every candidate; `emit` receives each finished one (in index order within a
