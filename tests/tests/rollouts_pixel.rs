@@ -1,11 +1,18 @@
 //! End-to-end: `Rollouts.GenerateRollouts` on a tiny random pixel-space world model
 //! (`pelican_tests::fixtures::write_tiny_pixel_world_model`): the second backbone behind the
-//! same handle, chosen by the checkpoint's `config.json`.
+//! same handle, chosen by the checkpoint's `config.json`; and graceful shutdown draining a
+//! rollout that is in flight.
 
 use futures::StreamExt;
 use pelican_embodiment::registry::bundled_robots_dir;
+use pelican_engine::EngineError;
+use pelican_engine::backend::BackendConfig;
 use pelican_engine::embodiment::Embodiments;
-use pelican_engine::world_model::{WorldModelHandle, WorldModelQueueConfig};
+use pelican_engine::model_version::ModelVersion;
+use pelican_engine::world_model::{
+    FinishedCandidate, ModelLimits, RolloutJob, WorldModelBackbone, WorldModelHandle,
+    WorldModelQueueConfig, load_backbone,
+};
 use pelican_proto::v1;
 use pelican_proto::v1::rollouts_client::RolloutsClient;
 use pelican_server::{Backends, ServerConfig};
@@ -111,4 +118,83 @@ async fn the_pixel_backbone_streams_rollouts_steered_by_the_actions() {
         .unwrap_err();
     assert_eq!(status.code(), Code::InvalidArgument, "{status:?}");
     server.shutdown().await.unwrap();
+}
+
+/// A real backbone whose `run` waits at a gate the test opens: the test knows, without
+/// watching a clock, that the call is in flight when shutdown starts.
+struct GatedBackbone {
+    inner: Box<dyn WorldModelBackbone>,
+    entered: std::sync::mpsc::Sender<()>,
+    release: std::sync::Mutex<std::sync::mpsc::Receiver<()>>,
+}
+
+impl WorldModelBackbone for GatedBackbone {
+    fn name(&self) -> &'static str {
+        self.inner.name()
+    }
+    fn limits(&self) -> &ModelLimits {
+        self.inner.limits()
+    }
+    fn versions(&self) -> &[ModelVersion] {
+        self.inner.versions()
+    }
+    fn run(
+        &self,
+        job: &RolloutJob,
+        emit: &mut dyn FnMut(FinishedCandidate) -> Result<(), EngineError>,
+    ) -> Result<(), EngineError> {
+        let _ = self.entered.send(());
+        let _ = self.release.lock().expect("gate lock").recv();
+        self.inner.run(job, emit)
+    }
+}
+
+#[tokio::test]
+async fn shutdown_drains_calls_in_flight() {
+    let checkpoint = tempfile::tempdir().unwrap();
+    write_tiny_pixel_world_model(checkpoint.path());
+    let emb = Embodiments::load(&bundled_robots_dir()).unwrap();
+    let (entered_tx, entered_rx) = std::sync::mpsc::channel();
+    let (release_tx, release_rx) = std::sync::mpsc::channel();
+    let queue = WorldModelQueueConfig::default();
+    let backbone = GatedBackbone {
+        inner: load_backbone(
+            checkpoint.path(),
+            &BackendConfig::default(),
+            queue.max_batch,
+        )
+        .unwrap(),
+        entered: entered_tx,
+        release: std::sync::Mutex::new(release_rx),
+    };
+    let handle = WorldModelHandle::start(Box::new(backbone), &queue).unwrap();
+    let mut server = TestServer::start_with(
+        ServerConfig::default(),
+        Backends {
+            world_model: Some(handle),
+            embodiments: Some(emb.clone()),
+            ..Backends::default()
+        },
+    )
+    .await;
+    let mut client = RolloutsClient::new(server.channel().await);
+    let call = tokio::spawn(async move { generate(&mut client, request(&emb, 3, 4)).await });
+
+    // The call reached the model thread; it cannot finish before the gate opens.
+    tokio::task::spawn_blocking(move || entered_rx.recv())
+        .await
+        .unwrap()
+        .expect("the rollout starts");
+    server.signal_shutdown();
+    tokio::task::yield_now().await;
+    assert!(!call.is_finished(), "the gated call is still in flight");
+
+    release_tx.send(()).unwrap();
+    let out = call
+        .await
+        .unwrap()
+        .expect("the in-flight call completes during shutdown");
+    assert_eq!(out.iter().map(|c| c.0).collect::<Vec<_>>(), vec![0, 1, 2]);
+    assert!(out.iter().all(|(_, frames)| frames.len() == 4));
+    server.join().await.unwrap();
 }

@@ -376,47 +376,6 @@ async fn messages_above_the_limit_are_refused() {
 }
 
 #[tokio::test]
-async fn shutdown_drains_calls_in_flight() {
-    let mut server = TestServer::start(ServerConfig::default()).await;
-    let mut client = EvaluationClient::new(server.channel().await);
-    // A ranking with a heavy bootstrap, so the call is still running when shutdown starts.
-    let policies = (0..20)
-        .map(|i| v1::PolicyOutcomes {
-            name: format!("p{i}"),
-            reference_success_rate: i as f64 / 20.0,
-            estimated_outcomes: (0..400)
-                .map(|j| ((i * 7 + j) % 3 == 0) as u8 as f64)
-                .collect(),
-            ..Default::default()
-        })
-        .collect();
-    let call = tokio::spawn(async move {
-        client
-            .rank_policies(v1::RankPoliciesRequest {
-                policies,
-                bootstrap: Some(v1::BootstrapOptions {
-                    resamples: 20_000,
-                    confidence: 0.95,
-                    seed: 1,
-                }),
-            })
-            .await
-    });
-    tokio::time::sleep(std::time::Duration::from_millis(200)).await;
-    assert!(
-        !call.is_finished(),
-        "the call should still be running when shutdown starts"
-    );
-    server.signal_shutdown();
-    let reply = call
-        .await
-        .unwrap()
-        .expect("in-flight call completes during shutdown");
-    assert_eq!(reply.into_inner().policies.len(), 20);
-    server.join().await.unwrap();
-}
-
-#[tokio::test]
 async fn bearer_tokens_guard_every_call_but_health() {
     let server = TestServer::start(ServerConfig {
         auth_tokens: pelican_server::auth::Tokens::from_list("ci-token-1,ci-token-2", "test")
