@@ -88,6 +88,8 @@ fn write_dataset(dir: &Path, policy: usize) {
     std::fs::write(dir.join(pelican_data::episodes::MANIFEST_FILE), manifest).unwrap();
 }
 
+/// A suite over both policies' datasets under `data` ("" for an inline suite: relative to the
+/// server's suite root, which is the data folder).
 fn suite_text(data: &Path, gates: &str) -> String {
     let policies: String = POLICIES
         .iter()
@@ -139,6 +141,7 @@ async fn start() -> Fixture {
             runs: RunManagerConfig {
                 data_dir: dir.path().join("store"),
                 suites_dir: suites,
+                suite_root: Some(dir.path().join("data")),
                 ..RunManagerConfig::default()
             },
             ..ServerConfig::default()
@@ -193,7 +196,7 @@ async fn runs_stream_progress_finish_with_statistics_and_resume_after_cancel() {
     let f = start().await;
     let mut client = EvaluationClient::new(f.server.channel().await);
     let inline = v1::start_evaluation_request::Suite::SuiteToml(suite_text(
-        &f.dir.path().join("data"),
+        Path::new(""),
         "[[gates]]\nkind = \"min_success\"\npolicy = \"fast\"\nmin = 0.0\n\
          [[gates]]\nkind = \"no_regression\"\ncandidate = \"fast\"\nbaseline = \"slow\"\n",
     ));
@@ -333,7 +336,7 @@ async fn runs_stream_progress_finish_with_statistics_and_resume_after_cancel() {
 
     // Resuming with another suite is refused.
     let other = v1::start_evaluation_request::Suite::SuiteToml(suite_text(
-        &f.dir.path().join("data"),
+        Path::new(""),
         "[[gates]]\nkind = \"max_mmrv\"\nmax = 0.5\n",
     ));
     let status = start_run(&mut client, Some(other), &named)
@@ -354,21 +357,21 @@ async fn runs_stream_progress_finish_with_statistics_and_resume_after_cancel() {
 async fn bad_requests_are_refused_by_name() {
     let f = start().await;
     let mut client = EvaluationClient::new(f.server.channel().await);
-    let data = f.dir.path().join("data");
+    let data = Path::new("");
     let cases = [
         (
-            suite_text(&data, "").replace("conditions = 3", "conditions = 0"),
+            suite_text(data, "").replace("conditions = 3", "conditions = 0"),
             "`conditions`: must be within [1, 10000], got 0",
         ),
         (
             suite_text(
-                &data,
+                data,
                 "[[gates]]\nkind = \"min_success\"\npolicy = \"nope\"\nmin = 0.5\n",
             ),
             "`gates[0].policy`: must name a policy of the suite",
         ),
         (
-            suite_text(&data, "").replace("conditions = 3", "conditions = 9"),
+            suite_text(data, "").replace("conditions = 3", "conditions = 9"),
             "`policies[0].episodes[0]`: `conditions` is 9 but",
         ),
         ("name = [".to_string(), "`suite`: invalid TOML"),
@@ -422,6 +425,72 @@ async fn bad_requests_are_refused_by_name() {
         .unwrap_err();
     assert_eq!(status.code(), Code::InvalidArgument);
     assert!(status.message().contains("`run_id`"), "{status:?}");
+}
+
+/// Issue #19 item 3: an inline suite cannot probe the server's disk. An absolute path that
+/// holds a valid dataset, one that does not exist, a `..` back to a dataset and a symlink out
+/// of the root all get INVALID_ARGUMENT with the same bytes, naming the key; before the fix the
+/// first started a run and the second said the folder was missing.
+#[tokio::test]
+async fn inline_suites_cannot_name_paths_outside_the_suite_root() {
+    let f = start().await;
+    let mut client = EvaluationClient::new(f.server.channel().await);
+    let data = f.dir.path().join("data");
+    let outside = f.dir.path().join("outside");
+    write_dataset(&outside, 0);
+    let with_first = |episodes: &str| {
+        suite_text(Path::new(""), "").replacen(
+            "episodes = \"slow\"",
+            &format!("episodes = \"{episodes}\""),
+            1,
+        )
+    };
+    let refusal = |text: String| {
+        let mut client = client.clone();
+        async move {
+            let status = start_run(
+                &mut client,
+                Some(v1::start_evaluation_request::Suite::SuiteToml(text)),
+                "",
+            )
+            .await
+            .unwrap_err();
+            assert_eq!(status.code(), Code::InvalidArgument, "{status:?}");
+            status.message().to_string()
+        }
+    };
+    let existing = refusal(with_first(&data.join("slow").display().to_string())).await;
+    let missing = refusal(with_first(&data.join("no_such").display().to_string())).await;
+    assert_eq!(existing.as_bytes(), missing.as_bytes());
+    assert!(
+        existing.starts_with("`policies[0].episodes[0]`: must be a path relative to"),
+        "{existing}"
+    );
+    assert!(!existing.contains(&*data.to_string_lossy()), "{existing}");
+    assert_eq!(refusal(with_first("/etc")).await, existing);
+    assert_eq!(refusal(with_first("../data/slow")).await, existing);
+    assert_eq!(refusal(with_first("slow/../../outside")).await, existing);
+    #[cfg(unix)]
+    {
+        std::os::unix::fs::symlink(&outside, data.join("link")).unwrap();
+        assert_eq!(refusal(with_first("link")).await, existing);
+        assert_eq!(refusal(with_first("link/no_such")).await, existing);
+    }
+    // A relative path under the root still runs (named suites, the operator's own files, keep
+    // their absolute paths: the test above).
+    let ok = start_run(
+        &mut client,
+        Some(v1::start_evaluation_request::Suite::SuiteToml(with_first(
+            "./slow",
+        ))),
+        "",
+    )
+    .await
+    .unwrap();
+    assert_eq!(
+        state(&watch(&mut client, &ok).await.pop().unwrap()),
+        v1::RunState::Succeeded
+    );
 }
 
 #[tokio::test]

@@ -63,7 +63,9 @@ pub struct EvalArgs {
     #[arg(long, required_unless_present = "resume")]
     pub suite: Option<PathBuf>,
     /// Run on this server (StartEvaluation + WatchEvaluation, e.g. http://127.0.0.1:50051)
-    /// instead of in-process; dataset paths are sent as absolute paths.
+    /// instead of in-process. The suite is sent as written, so its dataset paths must be
+    /// relative to the server's suite root (`pelican serve --suite-root`, default its data
+    /// dir); the server refuses absolute paths and `..`.
     #[arg(long, value_name = "ADDR")]
     pub server: Option<String>,
     /// Folder of the run store (`runs.sqlite`) for in-process runs.
@@ -355,10 +357,16 @@ pub struct ServeArgs {
     /// Folder of the evaluation-run store (`runs.sqlite`, created on the first run).
     #[arg(long, default_value = "data", env = "PELICAN_DATA_DIR")]
     pub data_dir: PathBuf,
-    /// Folder of named evaluation suites (`NAME.toml`, StartEvaluation's suite_name); also
-    /// the base of relative dataset paths in inline suites.
+    /// Folder of named evaluation suites (`NAME.toml`, StartEvaluation's suite_name); their
+    /// dataset paths resolve relative to the suite file.
     #[arg(long, default_value = "eval_suites")]
     pub suites: PathBuf,
+    /// The one folder inline suites (StartEvaluation's suite_toml) may name datasets under:
+    /// their `episodes` paths must be relative to it and stay inside it (absolute paths, `..`
+    /// and symlinks out of it are refused with INVALID_ARGUMENT, one message whether or not
+    /// the path exists). Default: --data-dir.
+    #[arg(long, value_name = "DIR", env = "PELICAN_SUITE_ROOT")]
+    pub suite_root: Option<PathBuf>,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]

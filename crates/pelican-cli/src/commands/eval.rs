@@ -110,6 +110,7 @@ async fn local(args: &EvalArgs, backends: RunBackends) -> Result<(), CliError> {
         RunManagerConfig {
             data_dir: args.data_dir.clone(),
             suites_dir: PathBuf::from("."),
+            suite_root: None,
             concurrency: args.concurrency.max(1),
             max_duration: max_duration(args)?,
         },
@@ -258,8 +259,15 @@ async fn remote(args: &EvalArgs, addr: &str) -> Result<(), CliError> {
     let rpc = |e: tonic::Status| CliError::Rpc(format!("{:?}: {}", e.code(), e.message()));
     let (suite, suite_toml) = match &args.suite {
         Some(path) => {
-            let (text, base) = absolute_paths(path)?;
-            let suite = ValidSuite::parse(&text, &base)?;
+            // Sent as written: the server resolves an inline suite's dataset paths under its
+            // suite root and refuses absolute ones, so a client cannot probe its disk. Checked
+            // here first so a malformed file fails before the call.
+            let text = std::fs::read_to_string(path).map_err(|source| CliError::Read {
+                path: path.to_path_buf(),
+                source,
+            })?;
+            let base = path.parent().unwrap_or(Path::new("."));
+            let suite = ValidSuite::parse(&text, base)?;
             (Some(suite), Some(text))
         }
         None => (None, None),
@@ -311,50 +319,6 @@ async fn remote(args: &EvalArgs, addr: &str) -> Result<(), CliError> {
     };
     let report = write(&summary, suite.as_ref(), &args.out)?;
     conclude(&summary, &report)
-}
-
-/// The suite file's text with every relative `episodes` path made absolute (the server
-/// resolves relative paths against its own suite folder), and the suite's folder.
-fn absolute_paths(path: &Path) -> Result<(String, PathBuf), CliError> {
-    let text = std::fs::read_to_string(path).map_err(|source| CliError::Read {
-        path: path.to_path_buf(),
-        source,
-    })?;
-    let base = path
-        .parent()
-        .filter(|p| !p.as_os_str().is_empty())
-        .unwrap_or(Path::new("."));
-    let base = std::fs::canonicalize(base).map_err(|source| CliError::Read {
-        path: base.to_path_buf(),
-        source,
-    })?;
-    let mut table: toml::Table = text.parse().map_err(|e: toml::de::Error| CliError::Input {
-        path: path.to_path_buf(),
-        reason: e.to_string(),
-    })?;
-    let absolute = |v: &mut toml::Value| {
-        if let toml::Value::String(s) = v
-            && Path::new(s.as_str()).is_relative()
-        {
-            *s = base.join(s.as_str()).display().to_string();
-        }
-    };
-    if let Some(toml::Value::Array(policies)) = table.get_mut("policies") {
-        for policy in policies {
-            if let Some(episodes) = policy.get_mut("episodes") {
-                if let toml::Value::Array(items) = episodes {
-                    items.iter_mut().for_each(absolute);
-                } else {
-                    absolute(episodes);
-                }
-            }
-        }
-    }
-    let text = toml::to_string(&table).map_err(|e| CliError::Input {
-        path: path.to_path_buf(),
-        reason: e.to_string(),
-    })?;
-    Ok((text, base))
 }
 
 /// A server's `EvaluationRun` as a summary for the report. The wire form has no per-task

@@ -31,6 +31,7 @@ pub fn run(args: ServeArgs) -> Result<(), CliError> {
             runs: pelican_engine::runs::RunManagerConfig {
                 data_dir: args.data_dir.clone(),
                 suites_dir: args.suites.clone(),
+                suite_root: args.suite_root.clone(),
                 ..pelican_engine::runs::RunManagerConfig::default()
             },
         };

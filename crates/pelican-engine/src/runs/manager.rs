@@ -9,11 +9,9 @@
 
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
-use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
-use sha2::{Digest, Sha256};
 use tokio::sync::watch;
 
 use crate::components::Component;
@@ -27,12 +25,13 @@ use crate::runs::judge::{ConditionJudge, ModelJudge};
 use crate::runs::plan::RunPlan;
 use crate::runs::runner::{self, Finish, RunnerOptions};
 use crate::runs::summary::{RunSummary, Tally};
-use crate::suite::{MAX_SUITE_BYTES, ValidSuite, check_identifier};
+use crate::suite::ValidSuite;
 use crate::validation::FieldPath;
 use crate::world_model::WorldModelHandle;
 
-/// Longest run id, in bytes.
-pub const MAX_RUN_ID_BYTES: usize = 64;
+pub use crate::runs::ids::{MAX_RUN_ID_BYTES, check_run_id, new_run_id};
+pub use crate::runs::source::SuiteSource;
+
 /// How long [`RunManager::cancel`] waits for the run's task to stop.
 const CANCEL_WAIT: Duration = Duration::from_secs(30);
 
@@ -49,8 +48,12 @@ pub struct RunBackends {
 pub struct RunManagerConfig {
     /// Folder of `runs.sqlite`.
     pub data_dir: PathBuf,
-    /// Folder of named suites (`NAME.toml`); also the base of relative paths in inline suites.
+    /// Folder of named suites (`NAME.toml`); their relative paths resolve beside them.
     pub suites_dir: PathBuf,
+    /// The one folder inline suites (`suite_toml`) may name datasets under (`pelican serve
+    /// --suite-root`); `None`: `data_dir`. One root, not several, so a relative path means one
+    /// folder and the check of it needs no search.
+    pub suite_root: Option<PathBuf>,
     /// Items judged at once.
     pub concurrency: usize,
     /// A run still going after this long fails with DEADLINE_EXCEEDED (finished results stay).
@@ -62,21 +65,18 @@ impl Default for RunManagerConfig {
         Self {
             data_dir: PathBuf::from("data"),
             suites_dir: PathBuf::from("eval_suites"),
+            suite_root: None,
             concurrency: runner::DEFAULT_CONCURRENCY,
             max_duration: None,
         }
     }
 }
 
-/// Where a run's suite comes from.
-#[derive(Debug, Clone)]
-pub enum SuiteSource {
-    /// `SUITES_DIR/NAME.toml`.
-    Name(String),
-    /// A TOML text; relative paths resolve against the suites folder.
-    Inline(String),
-    /// A file; relative paths resolve against its folder.
-    File(PathBuf),
+impl RunManagerConfig {
+    /// The folder inline suites resolve under: `suite_root`, else `data_dir`.
+    pub fn inline_root(&self) -> &Path {
+        self.suite_root.as_deref().unwrap_or(&self.data_dir)
+    }
 }
 
 struct Active {
@@ -102,51 +102,9 @@ impl std::fmt::Debug for RunManager {
         f.debug_struct("RunManager")
             .field("data_dir", &self.inner.config.data_dir)
             .field("suites_dir", &self.inner.config.suites_dir)
+            .field("suite_root", &self.inner.config.inline_root())
             .finish_non_exhaustive()
     }
-}
-
-/// Checks a run id from a caller: 1..=64 bytes of `[A-Za-z0-9_-]`.
-pub fn check_run_id(field: &str, id: &str) -> Result<(), EngineError> {
-    let path = FieldPath::root(field);
-    if id.is_empty() {
-        return Err(path.error("is required").into());
-    }
-    if id.len() > MAX_RUN_ID_BYTES
-        || !id
-            .chars()
-            .all(|c| c.is_ascii_alphanumeric() || c == '_' || c == '-')
-    {
-        return Err(path
-            .error(format!(
-                "must be 1..={MAX_RUN_ID_BYTES} bytes of letters, digits, `_` and `-`, got `{id}`"
-            ))
-            .into());
-    }
-    Ok(())
-}
-
-/// A new run id: `rYYYYMMDD-HHMMSS-xxxxxxxx` (UTC time, then 32 bits of a hash of the time in
-/// nanoseconds, the process id and a counter), sortable by creation time.
-pub fn new_run_id() -> String {
-    static COUNTER: AtomicU64 = AtomicU64::new(0);
-    let now = std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .unwrap_or_default();
-    let mut hasher = Sha256::new();
-    hasher.update(now.as_nanos().to_le_bytes());
-    hasher.update(std::process::id().to_le_bytes());
-    hasher.update(COUNTER.fetch_add(1, Ordering::Relaxed).to_le_bytes());
-    let tag = hex::encode(&hasher.finalize()[..4]);
-    let stamp = pelican_report::format::utc_timestamp(now.as_secs() as i64);
-    // 2026-12-15T02:58:59Z -> 20261215-025859
-    let compact: String = stamp
-        .chars()
-        .filter(char::is_ascii_digit)
-        .enumerate()
-        .flat_map(|(i, c)| (i == 8).then_some('-').into_iter().chain([c]))
-        .collect();
-    format!("r{compact}-{tag}")
 }
 
 /// The summary of a stored run. `active_here` says whether the caller is running it (a
@@ -442,32 +400,8 @@ impl RunManager {
     }
 
     fn load_suite(&self, source: SuiteSource) -> Result<ValidSuite, EngineError> {
-        let dir = &self.inner.config.suites_dir;
-        match source {
-            SuiteSource::Name(name) => {
-                check_identifier(&FieldPath::root("suite_name"), &name)?;
-                let path = dir.join(format!("{name}.toml"));
-                if !path.is_file() {
-                    return Err(EngineError::NotFound {
-                        kind: "suite",
-                        name: format!("{name} (no {})", path.display()),
-                    });
-                }
-                Ok(ValidSuite::from_file(&path)?)
-            }
-            SuiteSource::Inline(text) => {
-                if text.len() > MAX_SUITE_BYTES {
-                    return Err(FieldPath::root("suite_toml")
-                        .error(format!(
-                            "must be at most {MAX_SUITE_BYTES} bytes, got {}",
-                            text.len()
-                        ))
-                        .into());
-                }
-                Ok(ValidSuite::parse(&text, dir)?)
-            }
-            SuiteSource::File(path) => Ok(ValidSuite::from_file(&path)?),
-        }
+        let config = &self.inner.config;
+        source.load(&config.suites_dir, config.inline_root())
     }
 
     /// The run's task: executes, stores the terminal state, publishes the final summary.

@@ -17,15 +17,19 @@
 //! - [`manager`]: [`manager::RunManager`], start / get / watch / cancel for the server and the
 //!   CLI.
 //! - [`report`]: a run as a `pelican_report::Report` and manifest.
+//! - `source`: where a run's suite comes from ([`SuiteSource`]) and the path rule each source
+//!   follows; `ids`: run ids.
 
 #[cfg(test)]
 mod fixtures;
 pub mod gates;
+mod ids;
 pub mod judge;
 pub mod manager;
 pub mod plan;
 pub mod report;
 pub mod runner;
+mod source;
 pub mod summary;
 #[cfg(test)]
 mod tests;

@@ -3,6 +3,7 @@
 use super::*;
 
 use super::file::*;
+use super::inline::{PathRule, check_relative};
 
 pub(super) fn check_bootstrap(
     file: Option<BootstrapFile>,
@@ -80,6 +81,7 @@ pub(super) fn check_tasks(tasks: Vec<TaskFile>) -> Result<Vec<TaskOverride>, Val
 pub(super) fn check_policies(
     policies: Vec<PolicyFile>,
     base_dir: &Path,
+    rule: PathRule,
 ) -> Result<Vec<SuitePolicy>, ValidationError> {
     let root = FieldPath::root("policies");
     check_count(&root, policies.len(), 1, MAX_POLICIES)?;
@@ -118,6 +120,9 @@ pub(super) fn check_policies(
         for (j, dir) in dirs.iter().enumerate() {
             check_text(&episodes_path.index(j), dir, 1, MAX_PATH_BYTES)?;
             let p = Path::new(dir);
+            if rule == PathRule::UnderRoot {
+                check_relative(&episodes_path.index(j), p)?;
+            }
             resolved.push(if p.is_absolute() {
                 p.to_path_buf()
             } else {

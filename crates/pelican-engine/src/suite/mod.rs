@@ -47,14 +47,17 @@
 //! min = 0.5
 //! ```
 //!
-//! Relative `episodes` paths resolve against the folder of the suite file (for a suite sent
-//! inline to the server: the server's suite folder). Every gate may also set `name`.
+//! Relative `episodes` paths resolve against the folder of the suite file, and a file may also
+//! name absolute paths. A suite sent inline to the server (`suite_toml`) may only name paths
+//! relative to the server's suite root, without `..`, that stay inside it ([`inline`]). Every
+//! gate may also set `name`.
 //!
 //! Module map:
 //! - `file`: the file as written (serde, unchecked), whose field order is the canonical order.
 //! - `types`: the checked parts of a suite: policies, task overrides, gates.
 //! - `valid`: [`ValidSuite`], parsing, canonical text and identity.
 //! - `checks`: the per-section checks, each error naming its TOML key and limit.
+//! - [`inline`]: the path rule of suites a client sends, [`ValidSuite::parse_inline`].
 //!
 //! Identity: the suite's SHA-256 is taken over its *canonical text*, the parsed suite written
 //! back as TOML with a fixed key order and number format, so comments, whitespace and key order
@@ -69,12 +72,14 @@ use crate::validation::{FieldPath, ValidationError, check_count, check_in_range}
 
 mod checks;
 mod file;
+pub mod inline;
 #[cfg(test)]
 mod tests;
 mod types;
 mod valid;
 
 pub use checks::check_identifier;
+pub use inline::OUTSIDE_ROOT;
 pub use types::{Gate, RankMetric, SuiteGate, SuitePolicy, TaskOverride};
 pub use valid::ValidSuite;
 

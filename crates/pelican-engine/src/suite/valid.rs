@@ -4,6 +4,7 @@ use super::*;
 
 use super::checks::*;
 use super::file::*;
+use super::inline::PathRule;
 
 /// A suite whose every limit holds. The only way to build one is [`ValidSuite::parse`].
 #[derive(Debug, Clone)]
@@ -28,9 +29,20 @@ pub struct ValidSuite {
 }
 
 impl ValidSuite {
-    /// Parses and checks `text`; relative dataset paths resolve against `base_dir`. Errors name
-    /// the TOML key (`policies[1].reference_success_rate`) and the limit.
+    /// Parses and checks `text`; relative dataset paths resolve against `base_dir` and absolute
+    /// ones are taken as written (a suite file the operator wrote, or a stored run's text that
+    /// passed its checks when the run started). Errors name the TOML key
+    /// (`policies[1].reference_success_rate`) and the limit. Text from a client goes through
+    /// [`ValidSuite::parse_inline`] instead.
     pub fn parse(text: &str, base_dir: &Path) -> Result<Self, ValidationError> {
+        Self::parse_with(text, base_dir, PathRule::AsWritten)
+    }
+
+    pub(super) fn parse_with(
+        text: &str,
+        base_dir: &Path,
+        rule: PathRule,
+    ) -> Result<Self, ValidationError> {
         let root = FieldPath::root("suite");
         if text.len() > MAX_SUITE_BYTES {
             return Err(root.error(format!(
@@ -43,7 +55,7 @@ impl ValidSuite {
         let canonical = toml::to_string(&file)
             .map_err(|e| root.error(format!("cannot write the canonical form: {e}")))?;
         let sha256 = hex::encode(Sha256::digest(canonical.as_bytes()));
-        check_suite(file, base_dir, text.to_string(), canonical, sha256)
+        check_suite(file, base_dir, rule, text.to_string(), canonical, sha256)
     }
 
     /// Reads and parses a suite file; its folder is the base of relative paths.
@@ -137,6 +149,7 @@ impl ValidSuite {
 pub(super) fn check_suite(
     file: SuiteFile,
     base_dir: &Path,
+    rule: PathRule,
     text: String,
     canonical: String,
     sha256: String,
@@ -185,7 +198,7 @@ pub(super) fn check_suite(
     }
     let bootstrap = check_bootstrap(bootstrap, seed)?;
     let tasks = check_tasks(tasks)?;
-    let policies = check_policies(policies, base_dir)?;
+    let policies = check_policies(policies, base_dir, rule)?;
     let per_policy = conditions * policies[0].episodes.len();
     let items = per_policy.saturating_mul(policies.len());
     if items > MAX_ITEMS {
