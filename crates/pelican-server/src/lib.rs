@@ -13,7 +13,9 @@
 //! - [`images`]: wire images <-> RGB8 frames, with size limits and a decoded-byte budget.
 //! - [`deadline`]: the client's `grpc-timeout` as an engine deadline, and a layer that answers
 //!   expired calls DEADLINE_EXCEEDED (tonic alone would say CANCELLED).
-//! - [`observe`]: request metrics and logs shared by every handler.
+//! - [`observe`]: the log line of every finished call, shared by the handlers.
+//! - [`rpc_metrics`]: the Prometheus exporter with histogram buckets, and the outermost layer
+//!   that measures every call (latency by method and code, admitted and refused counts).
 //! - [`shutdown`]: SIGINT / SIGTERM as a future.
 //! - [`tls`]: TLS and mutual TLS settings, checked from their PEM files at start-up.
 
@@ -23,6 +25,7 @@ pub mod convert;
 pub mod deadline;
 pub mod images;
 pub mod observe;
+pub mod rpc_metrics;
 pub mod server;
 pub mod services;
 pub mod shutdown;

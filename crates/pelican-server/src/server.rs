@@ -53,24 +53,13 @@ pub enum ServerError {
 }
 
 /// Installs the Prometheus exporter (plain HTTP on its own port, as operators expect for gRPC
-/// services). Call once per process, inside a tokio runtime.
+/// services), with histogram buckets for latencies ([`crate::rpc_metrics::install`]). Call once
+/// per process, inside a tokio runtime.
 pub fn install_metrics(addr: std::net::SocketAddr) -> Result<(), ServerError> {
-    metrics_exporter_prometheus::PrometheusBuilder::new()
-        .with_http_listener(addr)
-        .install()
-        .map_err(|e| ServerError::Metrics {
-            addr: addr.to_string(),
-            reason: e.to_string(),
-        })?;
-    metrics::describe_counter!(
-        "pelican_grpc_requests_total",
-        "gRPC calls by RPC and status code"
-    );
-    metrics::describe_histogram!(
-        "pelican_grpc_request_seconds",
-        metrics::Unit::Seconds,
-        "gRPC call latency by RPC"
-    );
+    crate::rpc_metrics::install(addr).map_err(|reason| ServerError::Metrics {
+        addr: addr.to_string(),
+        reason,
+    })?;
     metrics::gauge!("pelican_build_info", "version" => env!("CARGO_PKG_VERSION")).set(1.0);
     Ok(())
 }
@@ -167,7 +156,9 @@ pub async fn serve(
             .tls_config(tls.server_tls_config())
             .map_err(|e| tls.setup_error(&e))?;
     }
+    // Metrics outermost: calls the auth layer refuses are measured too.
     builder
+        .layer(crate::rpc_metrics::MetricsLayer)
         .layer(crate::auth::AuthLayer::new(config.auth_tokens.clone()))
         .layer(crate::deadline::DeadlineLayer)
         .add_service(health_service)

@@ -61,7 +61,7 @@ struct Job<W: Work> {
     /// The submitter's span, entered on the model thread so that the lines a request logs
     /// there stay with the request's other lines.
     span: tracing::Span,
-    _permit: tokio::sync::OwnedSemaphorePermit,
+    slot: Slot,
 }
 
 impl<W: Work> Job<W> {
@@ -79,8 +79,38 @@ impl<W: Work> Job<W> {
 /// memory of prepared requests is bounded by the queue's capacity. Dropping it frees the place.
 #[derive(Debug)]
 pub struct Reservation {
-    permit: tokio::sync::OwnedSemaphorePermit,
+    slot: Slot,
     queue: Arc<Semaphore>,
+}
+
+/// The queue-depth gauge of a backend: requests admitted (waiting or running), the number
+/// [`BatchWorker::in_flight`] returns, by component (the worker's name).
+pub const QUEUE_DEPTH: &str = "pelican_queue_depth";
+
+/// One admitted request's place in the queue: its permit, and its share of [`QUEUE_DEPTH`].
+/// Taking a place adds 1 to the gauge and dropping it (answered, failed, withdrawn) takes 1
+/// away, so the gauge follows `in_flight()` exactly: reading the semaphore and setting the
+/// gauge from two threads could leave a stale value standing while the queue is idle.
+#[derive(Debug)]
+struct Slot {
+    _permit: tokio::sync::OwnedSemaphorePermit,
+    config: Arc<WorkerConfig>,
+}
+
+impl Slot {
+    fn new(permit: tokio::sync::OwnedSemaphorePermit, config: Arc<WorkerConfig>) -> Self {
+        metrics::gauge!(QUEUE_DEPTH, "component" => config.name.clone()).increment(1.0);
+        Self {
+            _permit: permit,
+            config,
+        }
+    }
+}
+
+impl Drop for Slot {
+    fn drop(&mut self) {
+        metrics::gauge!(QUEUE_DEPTH, "component" => self.config.name.clone()).decrement(1.0);
+    }
 }
 
 /// Settings of a worker.
@@ -170,7 +200,7 @@ impl<W: Work> BatchWorker<W> {
                     retry_after_ms: self.config.retry_after.as_millis() as u64,
                 })?;
         Ok(Reservation {
-            permit,
+            slot: Slot::new(permit, self.config.clone()),
             queue: self.permits.clone(),
         })
     }
@@ -213,7 +243,7 @@ impl<W: Work> BatchWorker<W> {
         work: W,
         deadline: Option<Instant>,
     ) -> Result<Pending<W>, EngineError> {
-        let Reservation { permit, queue } = reservation;
+        let Reservation { slot, queue } = reservation;
         if !Arc::ptr_eq(&queue, &self.permits) {
             return Err(EngineError::Internal(format!(
                 "a reservation of another queue was submitted to the {} queue",
@@ -227,7 +257,7 @@ impl<W: Work> BatchWorker<W> {
             deadline,
             enqueued: Instant::now(),
             span: tracing::Span::current(),
-            _permit: permit,
+            slot,
         };
         self.sender
             .send(job)
@@ -268,9 +298,6 @@ fn run_thread<B: BatchBackend>(
             pending.push_back(job);
         }
         let batch = next_batch(&mut pending, backend.max_batch_cost(), name);
-        // Work still waiting behind this batch (what admission control bounds).
-        metrics::gauge!("pelican_queue_depth", "backend" => name.to_string())
-            .set(pending.len() as f64);
         if batch.is_empty() {
             continue;
         }
@@ -315,12 +342,12 @@ fn run_thread<B: BatchBackend>(
             let Job {
                 reply,
                 enqueued,
-                _permit,
+                slot,
                 ..
             } = job;
             // Free the admission slot before answering, so a caller that got its answer
             // can submit again at once.
-            drop(_permit);
+            drop(slot);
             let queued = started.saturating_duration_since(enqueued);
             // A closed reply means the client left; nothing to tell it.
             let _ = reply.send(result.map(|output| Completed {
