@@ -1,8 +1,10 @@
 //! Helpers shared by the end-to-end tests in `tests/tests/`: a real pelican server on an
 //! ephemeral loopback port, in-process, with a handle that shuts it down gracefully, and the
-//! tiny model [`fixtures`] the model RPCs are tested with.
+//! tiny model [`fixtures`] the model RPCs are tested with, and a [`gate`] that holds a real
+//! backbone's work where a test wants it.
 
 pub mod fixtures;
+pub mod gate;
 
 use std::net::SocketAddr;
 

@@ -5,14 +5,9 @@
 
 use futures::StreamExt;
 use pelican_embodiment::registry::bundled_robots_dir;
-use pelican_engine::EngineError;
 use pelican_engine::backend::BackendConfig;
 use pelican_engine::embodiment::Embodiments;
-use pelican_engine::model_version::ModelVersion;
-use pelican_engine::world_model::{
-    FinishedCandidate, ModelLimits, RolloutJob, WorldModelBackbone, WorldModelHandle,
-    WorldModelQueueConfig, load_backbone,
-};
+use pelican_engine::world_model::{WorldModelHandle, WorldModelQueueConfig, load_backbone};
 use pelican_proto::v1;
 use pelican_proto::v1::rollouts_client::RolloutsClient;
 use pelican_server::{Backends, ServerConfig};
@@ -20,6 +15,7 @@ use pelican_tests::TestServer;
 use pelican_tests::fixtures::{
     SIZE, TASKS, initial_frame, panda_trajectory, small_camera, write_tiny_pixel_world_model,
 };
+use pelican_tests::gate::GatedBackbone;
 use tonic::Code;
 
 fn request(emb: &Embodiments, candidates: usize, rows: usize) -> v1::GenerateRolloutsRequest {
@@ -120,53 +116,19 @@ async fn the_pixel_backbone_streams_rollouts_steered_by_the_actions() {
     server.shutdown().await.unwrap();
 }
 
-/// A real backbone whose `run` waits at a gate the test opens: the test knows, without
-/// watching a clock, that the call is in flight when shutdown starts.
-struct GatedBackbone {
-    inner: Box<dyn WorldModelBackbone>,
-    entered: std::sync::mpsc::Sender<()>,
-    release: std::sync::Mutex<std::sync::mpsc::Receiver<()>>,
-}
-
-impl WorldModelBackbone for GatedBackbone {
-    fn name(&self) -> &'static str {
-        self.inner.name()
-    }
-    fn limits(&self) -> &ModelLimits {
-        self.inner.limits()
-    }
-    fn versions(&self) -> &[ModelVersion] {
-        self.inner.versions()
-    }
-    fn run(
-        &self,
-        job: &RolloutJob,
-        emit: &mut dyn FnMut(FinishedCandidate) -> Result<(), EngineError>,
-    ) -> Result<(), EngineError> {
-        let _ = self.entered.send(());
-        let _ = self.release.lock().expect("gate lock").recv();
-        self.inner.run(job, emit)
-    }
-}
-
 #[tokio::test]
 async fn shutdown_drains_calls_in_flight() {
     let checkpoint = tempfile::tempdir().unwrap();
     write_tiny_pixel_world_model(checkpoint.path());
     let emb = Embodiments::load(&bundled_robots_dir()).unwrap();
-    let (entered_tx, entered_rx) = std::sync::mpsc::channel();
-    let (release_tx, release_rx) = std::sync::mpsc::channel();
     let queue = WorldModelQueueConfig::default();
-    let backbone = GatedBackbone {
-        inner: load_backbone(
-            checkpoint.path(),
-            &BackendConfig::default(),
-            queue.max_batch,
-        )
-        .unwrap(),
-        entered: entered_tx,
-        release: std::sync::Mutex::new(release_rx),
-    };
+    let inner = load_backbone(
+        checkpoint.path(),
+        &BackendConfig::default(),
+        queue.max_batch,
+    );
+    let (backbone, gate) = GatedBackbone::new(inner.unwrap(), 0);
+    let gate = std::sync::Arc::new(gate);
     let handle = WorldModelHandle::start(Box::new(backbone), &queue).unwrap();
     let mut server = TestServer::start_with(
         ServerConfig::default(),
@@ -181,15 +143,12 @@ async fn shutdown_drains_calls_in_flight() {
     let call = tokio::spawn(async move { generate(&mut client, request(&emb, 3, 4)).await });
 
     // The call reached the model thread; it cannot finish before the gate opens.
-    tokio::task::spawn_blocking(move || entered_rx.recv())
-        .await
-        .unwrap()
-        .expect("the rollout starts");
+    gate.wait_entered().await;
     server.signal_shutdown();
     tokio::task::yield_now().await;
     assert!(!call.is_finished(), "the gated call is still in flight");
 
-    release_tx.send(()).unwrap();
+    gate.open();
     let out = call
         .await
         .unwrap()

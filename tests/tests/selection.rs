@@ -6,7 +6,12 @@ use futures::StreamExt;
 use pelican_embodiment::registry::bundled_robots_dir;
 use pelican_engine::embodiment::Embodiments;
 use pelican_engine::evaluator::{EvaluatorHandle, EvaluatorQueueConfig};
-use pelican_engine::world_model::{WorldModelHandle, WorldModelQueueConfig};
+use std::sync::Arc;
+
+use pelican_engine::backend::BackendConfig;
+use pelican_engine::world_model::{
+    WorldModelBackbone, WorldModelHandle, WorldModelQueueConfig, load_backbone,
+};
 use pelican_proto::v1;
 use pelican_proto::v1::evaluator_client::EvaluatorClient;
 use pelican_proto::v1::rollouts_client::RolloutsClient;
@@ -17,6 +22,7 @@ use pelican_tests::fixtures::{
     ROWS, SIZE, TASKS, initial_frame, panda_trajectory, small_camera, tiny_evaluator_paths,
     write_tiny_heads, write_tiny_world_model,
 };
+use pelican_tests::gate::{GateControl, GatedBackbone};
 use tonic::Code;
 
 struct Fixture {
@@ -26,20 +32,42 @@ struct Fixture {
 }
 
 async fn start(world_model_batch: usize) -> Fixture {
+    start_gated(world_model_batch, None).await.0
+}
+
+/// The fixture, its world model held by a [`GatedBackbone`] that lets `pass` candidates of
+/// each job through before waiting at the gate, when `pass` is given.
+async fn start_gated(
+    world_model_batch: usize,
+    pass: Option<usize>,
+) -> (Fixture, Option<Arc<GateControl>>) {
     let checkpoint = tempfile::tempdir().unwrap();
     write_tiny_world_model(checkpoint.path());
     let heads = tempfile::tempdir().unwrap();
     write_tiny_heads(heads.path());
     let emb = Embodiments::load(&bundled_robots_dir()).unwrap();
-    let world_model = WorldModelHandle::load(
+    let queue = WorldModelQueueConfig {
+        capacity: 8,
+        max_batch: world_model_batch,
+        ..Default::default()
+    };
+    let backbone = load_backbone(
         checkpoint.path(),
-        &WorldModelQueueConfig {
-            capacity: 8,
-            max_batch: world_model_batch,
-            ..Default::default()
-        },
+        &BackendConfig::default(),
+        world_model_batch,
     )
     .unwrap();
+    let (backbone, gate) = match pass {
+        Some(pass) => {
+            let (gated, gate) = GatedBackbone::new(backbone, pass);
+            (
+                Box::new(gated) as Box<dyn WorldModelBackbone>,
+                Some(Arc::new(gate)),
+            )
+        }
+        None => (backbone, None),
+    };
+    let world_model = WorldModelHandle::start(backbone, &queue).unwrap();
     let evaluator = EvaluatorHandle::load(
         &tiny_evaluator_paths(heads.path()),
         &EvaluatorQueueConfig::default(),
@@ -54,11 +82,14 @@ async fn start(world_model_batch: usize) -> Fixture {
         },
     )
     .await;
-    Fixture {
-        server,
-        emb,
-        _dirs: (checkpoint, heads),
-    }
+    (
+        Fixture {
+            server,
+            emb,
+            _dirs: (checkpoint, heads),
+        },
+        gate,
+    )
 }
 
 fn checklist() -> v1::Checklist {
@@ -191,7 +222,7 @@ async fn selection_equals_rollouts_then_scoring_and_chooses_the_best_utility() {
 }
 
 #[tokio::test]
-async fn rules_interpolation_frames_and_budget() {
+async fn rules_interpolation_and_frames() {
     let f = start(2).await;
     let channel = f.server.channel().await;
     let mut selection = SelectionClient::new(channel);
@@ -263,22 +294,38 @@ async fn rules_interpolation_frames_and_budget() {
         status.message()
     );
 
-    // Anytime: a 1 ms budget over 10 candidates in batches of 2 answers with the first
-    // finished batch, marks the rest unfinished, and is not cached.
+    f.server.shutdown().await.unwrap();
+}
+
+/// Waits for `call`, failing (instead of hanging) if the budget was not honoured: the gate
+/// never opens while the call runs, so only the budget can end it.
+async fn within_budget<T>(call: impl std::future::Future<Output = T>) -> T {
+    tokio::time::timeout(std::time::Duration::from_secs(60), call)
+        .await
+        .expect("the anytime budget ends the call while the world model is held")
+}
+
+#[tokio::test]
+async fn an_anytime_budget_answers_with_what_finished_and_cancels_the_rest() {
+    // Batches of two; the first batch of each job goes out, the rest waits at the gate.
+    let (f, gate) = start_gated(2, Some(2)).await;
+    let gate = gate.unwrap();
+    let mut selection = SelectionClient::new(f.server.channel().await);
+    // A budget far above what the tiny model needs for one batch, far below "never".
     let mut hurry = select_request(&f.emb, 10, ROWS, 9);
-    hurry.budget_ms = 1;
-    let reply = selection
-        .select_action(hurry.clone())
+    hurry.budget_ms = 5_000;
+    let reply = within_budget(selection.select_action(hurry.clone()))
         .await
         .unwrap()
         .into_inner();
-    assert!(
-        (1..10).contains(&reply.finished_candidates),
-        "finished {}",
-        reply.finished_candidates
-    );
-    let finished: Vec<_> = reply.candidates.iter().filter(|c| c.finished).collect();
-    assert_eq!(finished.len() as u32, reply.finished_candidates);
+    assert_eq!(reply.finished_candidates, 2);
+    let finished: Vec<u32> = reply
+        .candidates
+        .iter()
+        .filter(|c| c.finished)
+        .map(|c| c.index)
+        .collect();
+    assert_eq!(finished, vec![0, 1]);
     assert!(
         reply
             .candidates
@@ -286,8 +333,46 @@ async fn rules_interpolation_frames_and_budget() {
             .filter(|c| !c.finished)
             .all(|c| c.scores.is_none())
     );
-    assert!(reply.candidates[reply.chosen_index as usize].finished);
-    let again = selection.select_action(hurry).await.unwrap().into_inner();
+    assert!(reply.chosen_index < 2, "chosen among the finished");
+    // The work still running when the budget ended was cancelled.
+    gate.open();
+    assert!(gate.cancelled_at_release());
+
+    // A partial answer is not cached: the same request is imagined again.
+    let again = within_budget(selection.select_action(hurry))
+        .await
+        .unwrap()
+        .into_inner();
     assert!(!again.from_cache, "partial answers are not cached");
+    assert_eq!(again.finished_candidates, 2);
+    gate.open();
+    assert!(gate.cancelled_at_release());
+    f.server.shutdown().await.unwrap();
+}
+
+#[tokio::test]
+async fn a_budget_that_ends_before_any_candidate_is_deadline_exceeded() {
+    let (f, gate) = start_gated(2, Some(0)).await;
+    let gate = gate.unwrap();
+    let mut selection = SelectionClient::new(f.server.channel().await);
+    for m in [1, 10] {
+        let mut hurry = select_request(&f.emb, m, ROWS, 4);
+        hurry.budget_ms = 200;
+        let status = within_budget(selection.select_action(hurry))
+            .await
+            .unwrap_err();
+        assert_eq!(status.code(), Code::DeadlineExceeded, "{status:?}");
+        assert!(
+            status.message().contains("budget of 200 ms")
+                && status
+                    .message()
+                    .contains(&format!("any of the {m} candidates"))
+                && status.message().contains("budget_ms"),
+            "{}",
+            status.message()
+        );
+        gate.open();
+        assert!(gate.cancelled_at_release(), "the work was stopped");
+    }
     f.server.shutdown().await.unwrap();
 }

@@ -29,6 +29,17 @@ pub enum EngineError {
     /// The client's deadline passed before the work finished.
     #[error("deadline exceeded during {stage}")]
     DeadlineExceeded { stage: String },
+    /// An anytime budget ended before any candidate finished the stage named; the work was
+    /// stopped and nothing can be answered.
+    #[error(
+        "the anytime budget of {budget_ms} ms ended before any of the {requested} candidates \
+         finished {stage}; give a larger budget_ms, or 0 to wait for every candidate"
+    )]
+    BudgetExhausted {
+        budget_ms: u64,
+        requested: usize,
+        stage: &'static str,
+    },
     /// The client went away; the work it started was stopped.
     #[error("cancelled by the client during {stage}")]
     Cancelled { stage: String },

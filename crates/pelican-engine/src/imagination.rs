@@ -5,7 +5,9 @@
 //! model encodes the first frame once and rolls the candidates out in batches on its thread, the
 //! evaluator scores the decoded videos on its own thread. With an anytime budget the rollout
 //! stream is cut when the remaining time would no longer cover scoring what has finished, so an
-//! answer comes back before the budget with the best finished candidates.
+//! answer comes back by the budget (plus at most [`BUDGET_MARGIN`]) with the best finished
+//! candidates; when none has finished by then the answer is
+//! [`EngineError::BudgetExhausted`]. Work still running at the cut is cancelled.
 
 use std::sync::Arc;
 use std::sync::atomic::{AtomicU64, Ordering};
@@ -23,6 +25,32 @@ use crate::world_model::{RolloutTimings, ValidGenerateRollouts, WorldModelHandle
 /// Scoring time assumed per video before the first measurement (tiny evaluators score a
 /// 16-frame clip in tens of milliseconds on two cores; the estimate adapts after one call).
 const INITIAL_SCORE_MS_PER_VIDEO: u64 = 50;
+
+/// How late past its anytime budget an answer may come: scoring is cut at the budget plus this
+/// margin, which covers handing the scores back and the scheduling of a loaded machine.
+pub const BUDGET_MARGIN: Duration = Duration::from_millis(50);
+
+/// An anytime budget: answer by `started + length` with what has finished.
+#[derive(Debug, Clone, Copy)]
+pub struct AnytimeBudget {
+    pub started: Instant,
+    pub length: Duration,
+}
+
+impl AnytimeBudget {
+    /// When the answer is due.
+    pub fn end(&self) -> Instant {
+        self.started + self.length
+    }
+
+    fn exhausted(&self, requested: usize, stage: &'static str) -> EngineError {
+        EngineError::BudgetExhausted {
+            budget_ms: self.length.as_millis() as u64,
+            requested,
+            stage,
+        }
+    }
+}
 
 /// The evaluator's settings for one judgement, checked up front so that a bad checklist is
 /// refused before any rollout runs.
@@ -79,8 +107,8 @@ impl ValidJudgeSettings {
 pub struct JudgeRequest {
     pub rollouts: ValidGenerateRollouts,
     pub settings: ValidJudgeSettings,
-    /// Anytime mode: answer by this instant with the candidates finished by then.
-    pub budget_end: Option<Instant>,
+    /// Anytime mode: answer by the budget's end with the candidates finished by then.
+    pub budget: Option<AnytimeBudget>,
 }
 
 /// One candidate rolled out and scored.
@@ -142,8 +170,8 @@ impl Imagination {
     }
 
     /// Rolls the candidates out and scores them. Stops at `deadline` (an error) or, in anytime
-    /// mode, at the budget (an answer with the finished candidates; at least one candidate is
-    /// always waited for, since an empty answer would help nobody).
+    /// mode, at the budget: an answer with the candidates finished by then, or
+    /// [`EngineError::BudgetExhausted`] when none has (an empty answer would help nobody).
     pub async fn judge(
         &self,
         request: JudgeRequest,
@@ -152,13 +180,16 @@ impl Imagination {
         let JudgeRequest {
             rollouts,
             settings,
-            budget_end,
+            budget,
         } = request;
         let requested = rollouts.num_candidates();
         let mut stream = self.world_model.generate(rollouts, deadline)?;
         let mut finished = Vec::with_capacity(requested);
         loop {
-            let cutoff = budget_end.filter(|_| !finished.is_empty()).map(|end| {
+            // The stream is cut when what remains of the budget only covers scoring what
+            // has finished; before the first candidate, at the budget itself.
+            let cutoff = budget.map(|b| {
+                let end = b.end();
                 end.checked_sub(self.scoring_estimate(finished.len()))
                     .unwrap_or(end)
             });
@@ -176,6 +207,9 @@ impl Imagination {
         }
         // Dropping the stream stops the rollouts nobody waits for any more.
         drop(stream);
+        if let Some(budget) = budget.filter(|_| finished.is_empty()) {
+            return Err(budget.exhausted(requested, "imagining"));
+        }
         finished.sort_by_key(|c| c.index);
 
         let videos: Vec<Vec<RgbFrame>> = finished
@@ -190,7 +224,14 @@ impl Imagination {
             tau_succ: settings.tau_succ,
         })?;
         let started = Instant::now();
-        let report = self.evaluator.score(score_request, deadline).await?;
+        let scored = self.evaluator.score(score_request, deadline);
+        let report = match budget {
+            // Dropping the scoring future at the cut withdraws the work from the evaluator.
+            Some(b) => tokio::time::timeout_at((b.end() + BUDGET_MARGIN).into(), scored)
+                .await
+                .map_err(|_| b.exhausted(requested, "scoring"))??,
+            None => scored.await?,
+        };
         let scoring = started.elapsed();
         self.observe_scoring(scoring, finished.len());
         if report.scores.len() != finished.len() {

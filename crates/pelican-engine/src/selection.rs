@@ -13,7 +13,7 @@ use std::time::{Duration, Instant};
 use sha2::{Digest, Sha256};
 
 use crate::error::EngineError;
-use crate::imagination::{Imagination, JudgeRequest, Judged, ValidJudgeSettings};
+use crate::imagination::{AnytimeBudget, Imagination, JudgeRequest, Judged, ValidJudgeSettings};
 use crate::validation::{FieldPath, ValidationError, check_count, check_in_range};
 use crate::world_model::ValidGenerateRollouts;
 
@@ -318,14 +318,16 @@ impl Selector {
         &self.imagination
     }
 
-    /// Imagines, scores and chooses. Stops at `deadline`; with a budget, answers by then with
-    /// the candidates that finished.
+    /// Imagines, scores and chooses. Stops at `deadline`; with a budget, counted from
+    /// `received` (when the call arrived, so decoding and validation are inside it), answers
+    /// by then with the candidates that finished.
     pub async fn select(
         &self,
         request: ValidSelectAction,
         deadline: Option<Instant>,
+        received: Instant,
     ) -> Result<Selection, EngineError> {
-        let started = Instant::now();
+        let started = received;
         let key = request.cache_key(&self.imagination);
         let seed = request.rollouts.seed();
         if let Some(judged) = self.cache.get(&key) {
@@ -341,14 +343,16 @@ impl Selector {
                 },
             });
         }
-        let budget_end = request.budget.map(|b| started + b);
+        let budget = request
+            .budget
+            .map(|length| AnytimeBudget { started, length });
         let judged = self
             .imagination
             .judge(
                 JudgeRequest {
                     rollouts: request.rollouts,
                     settings: request.settings,
-                    budget_end,
+                    budget,
                 },
                 deadline,
             )

@@ -40,7 +40,9 @@ pub fn to_status(error: EngineError) -> Status {
             }
             status
         }
-        EngineError::DeadlineExceeded { .. } => Status::deadline_exceeded(message),
+        EngineError::DeadlineExceeded { .. } | EngineError::BudgetExhausted { .. } => {
+            Status::deadline_exceeded(message)
+        }
         EngineError::Cancelled { .. } => Status::cancelled(message),
         EngineError::NotFound { .. } => Status::not_found(message),
         EngineError::FailedPrecondition { .. } => Status::failed_precondition(message),

@@ -204,7 +204,7 @@ impl v1::selection_server::Selection for SelectionService {
                     .map_err(|e| EngineError::Internal(format!("decode task: {e}")))??;
             let requested = valid.num_candidates();
             // Dropping this future (client gone) drops the rollout stream, which stops the work.
-            let selection = selector.select(valid, deadline).await?;
+            let selection = selector.select(valid, deadline, started).await?;
             tracing::info!(
                 candidates = requested,
                 finished = selection.finished(),
