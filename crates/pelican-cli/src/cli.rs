@@ -340,6 +340,13 @@ pub struct ServeArgs {
     /// Most candidates per world-model network batch.
     #[arg(long, default_value_t = 8)]
     pub world_model_batch: usize,
+    /// Memory all rollout requests may hold together (e.g. `6GiB`, `512MiB`; default: a
+    /// quarter of this machine's memory). Each request's working memory is computed from its
+    /// shapes (candidates x frames x camera pixels) before any work: one that can never fit
+    /// gets INVALID_ARGUMENT naming the fields and this budget, one that does not fit now
+    /// RESOURCE_EXHAUSTED with a retry hint.
+    #[arg(long, env = "PELICAN_MEMORY_BUDGET", value_parser = pelican_engine::memory::parse_size)]
+    pub memory_budget: Option<u64>,
     /// Device of the model backends: `cpu`, `cuda:N` or `metal` (this build runs `cpu`).
     #[arg(long, default_value = "cpu", env = "PELICAN_DEVICE")]
     pub device: pelican_engine::backend::DeviceSpec,

@@ -26,6 +26,17 @@ pub enum EngineError {
         limit: usize,
         retry_after_ms: u64,
     },
+    /// The server's memory budget is taken by calls in flight; the caller should retry.
+    #[error(
+        "the server's memory budget of {budget} is in use ({in_use} in use; this call needs \
+         {needed}); retry in {retry_after_ms} ms"
+    )]
+    MemoryExhausted {
+        needed: String,
+        in_use: String,
+        budget: String,
+        retry_after_ms: u64,
+    },
     /// The client's deadline passed before the work finished.
     #[error("deadline exceeded during {stage}")]
     DeadlineExceeded { stage: String },

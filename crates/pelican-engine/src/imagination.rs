@@ -184,6 +184,8 @@ impl Imagination {
         } = request;
         let requested = rollouts.num_candidates();
         let mut stream = self.world_model.generate(rollouts, deadline)?;
+        // The frames outlive the stream: their memory stays admitted until scoring is done.
+        let _memory = stream.take_memory();
         let mut finished = Vec::with_capacity(requested);
         loop {
             // The stream is cut when what remains of the budget only covers scoring what

@@ -14,6 +14,8 @@
 //!   and decode M candidates on the model's own thread, streaming each as it finishes.
 //! - [`imagination`]: imagine-then-judge: world-model rollouts of M candidates scored by the
 //!   evaluator, with an anytime budget; shared by selection and evaluation runs.
+//! - [`memory`]: the server-wide memory budget every rollout request is admitted against,
+//!   from a cost computed from its shapes before any work starts.
 //! - [`selection`]: Best-of-N action selection (report Sec. 4.7): rules, anytime budget and
 //!   the content-addressed cache.
 //! - [`model_version`]: checkpoint identities (SHA-256 over files).
@@ -30,6 +32,7 @@ pub mod embodiment;
 pub mod error;
 pub mod evaluator;
 pub mod imagination;
+pub mod memory;
 pub mod model_version;
 pub mod ranking;
 pub mod run_store;

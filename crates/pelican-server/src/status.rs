@@ -32,7 +32,8 @@ pub fn to_status(error: EngineError) -> Status {
         EngineError::Invalid(_) => Status::invalid_argument(message),
         EngineError::NotImplemented(_) => Status::unimplemented(message),
         EngineError::Unavailable { .. } => Status::unavailable(message),
-        EngineError::Overloaded { retry_after_ms, .. } => {
+        EngineError::Overloaded { retry_after_ms, .. }
+        | EngineError::MemoryExhausted { retry_after_ms, .. } => {
             let mut status = Status::resource_exhausted(message);
             // Standard hint that gRPC clients and proxies understand.
             if let Ok(value) = format!("{}", retry_after_ms.div_ceil(1000).max(1)).parse() {

@@ -142,6 +142,7 @@ fn load_backends(args: &ServeArgs) -> Result<Backends, CliError> {
                 capacity: args.world_model_queue,
                 max_batch: args.world_model_batch,
                 backend: backend_config(args),
+                memory: Some(memory_budget(args)),
             },
         )?),
         None => None,
@@ -175,4 +176,17 @@ fn backend_config(args: &ServeArgs) -> pelican_engine::backend::BackendConfig {
         device: args.device,
         dtype: args.dtype,
     }
+}
+
+/// The server-wide memory budget: `--memory-budget`, or a quarter of this machine's memory.
+fn memory_budget(args: &ServeArgs) -> pelican_engine::memory::MemoryBudget {
+    let budget = match args.memory_budget {
+        Some(bytes) => pelican_engine::memory::MemoryBudget::new(bytes),
+        None => pelican_engine::memory::MemoryBudget::for_this_machine(),
+    };
+    tracing::info!(
+        memory_budget = %pelican_engine::memory::human(budget.bytes()),
+        "rollout requests admitted against the memory budget"
+    );
+    budget
 }

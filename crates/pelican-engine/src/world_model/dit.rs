@@ -35,7 +35,7 @@ use super::backbone::{
     FinishedCandidate, RolloutJob, RolloutTimings, WorldModelBackbone, unavailable,
 };
 use super::frames::{frames_to_tensor, internal, rollout_error, tensor_to_frames};
-use super::limits::ModelLimits;
+use super::limits::{MemoryModel, ModelLimits};
 use super::{TASKS_FILE, TOKENIZER_DIR};
 use crate::backend::config::BackendConfig;
 use crate::components::Component;
@@ -119,6 +119,12 @@ impl DitBackbone {
             temporal_factor: tokenizer.temporal_factor(),
             spatial_factor: tokenizer.spatial_factor(),
             frame_size: None,
+            // Measured: 105 B per predicted pixel and 6 B per token pair (64x64 and 256x256
+            // cameras, M = 1 and 8), frames and tensors included; with a 1.5x margin.
+            memory: MemoryModel {
+                bytes_per_pixel: 115,
+                bytes_per_token_pair: 9,
+            },
         };
         let versions = vec![
             ModelVersion::of_dirs("world_model", &[dir])?,

@@ -18,6 +18,7 @@ use crate::backend::config::BackendConfig;
 use crate::backend::worker::{BatchBackend, BatchWorker, Pending, Work, WorkerConfig};
 use crate::components::Component;
 use crate::error::EngineError;
+use crate::memory::{MemoryBudget, MemoryPermit};
 use crate::model_version::ModelVersion;
 
 /// Settings of the world-model queue.
@@ -29,6 +30,9 @@ pub struct WorldModelQueueConfig {
     pub max_batch: usize,
     /// Device and dtype of the backbone.
     pub backend: BackendConfig,
+    /// The memory budget each request is admitted against (shared with whoever holds a
+    /// clone); `None` admits by queue capacity alone.
+    pub memory: Option<MemoryBudget>,
 }
 
 impl Default for WorldModelQueueConfig {
@@ -37,6 +41,7 @@ impl Default for WorldModelQueueConfig {
             capacity: 8,
             max_batch: 8,
             backend: BackendConfig::default(),
+            memory: Some(MemoryBudget::for_this_machine()),
         }
     }
 }
@@ -100,9 +105,16 @@ pub struct RolloutStream {
     rx: mpsc::Receiver<Result<FinishedCandidate, EngineError>>,
     done: Option<Pending<RolloutWork>>,
     cancel: Arc<AtomicBool>,
+    memory: Option<MemoryPermit>,
 }
 
 impl RolloutStream {
+    /// The request's memory admission, for a caller that keeps the frames after the stream
+    /// is gone (the permit is released when the returned value is dropped).
+    pub fn take_memory(&mut self) -> Option<MemoryPermit> {
+        self.memory.take()
+    }
+
     /// The next finished candidate, an error that ends the request, or `None` when all are done.
     pub async fn next(&mut self) -> Option<Result<FinishedCandidate, EngineError>> {
         if let Some(candidate) = self.rx.recv().await {
@@ -131,6 +143,7 @@ pub struct WorldModelHandle {
     worker: BatchWorker<RolloutWork>,
     limits: Arc<ModelLimits>,
     versions: Vec<ModelVersion>,
+    memory: Option<MemoryBudget>,
 }
 
 impl WorldModelHandle {
@@ -173,6 +186,7 @@ impl WorldModelHandle {
             worker,
             limits,
             versions,
+            memory: queue.memory.clone(),
         })
     }
 
@@ -194,6 +208,12 @@ impl WorldModelHandle {
         deadline: Option<Instant>,
     ) -> Result<RolloutStream, EngineError> {
         let task = self.limits.check(&request)?;
+        // Admitted from the shapes before any work: what can never fit is invalid, what does
+        // not fit now is overloaded.
+        let memory = match &self.memory {
+            Some(budget) => Some(budget.admit(&self.limits.memory_cost(&request))?),
+            None => None,
+        };
         let reservation = self.worker.reserve()?;
         let (out, rx) = mpsc::channel(request.num_candidates() + 1);
         let cancel = Arc::new(AtomicBool::new(false));
@@ -212,6 +232,7 @@ impl WorldModelHandle {
             rx,
             done: Some(done),
             cancel,
+            memory,
         })
     }
 }

@@ -2,7 +2,24 @@
 //! model cannot run is refused with the field at fault instead of failing on the model thread.
 
 use super::request::ValidGenerateRollouts;
+use crate::memory::MemoryCost;
 use crate::validation::{FieldPath, ValidationError};
+
+/// Bytes held per pixel of an RGB8 frame, and of the same frame as an f32 tensor.
+const RGB8: u64 = 3;
+const RGB_F32: u64 = 12;
+
+/// How a backbone's working memory grows with a request's shapes, measured on this build
+/// (peak RSS of `pelican rollout` at M = 1 and M = 8; docs/ARCHITECTURE.md, "Admission") and
+/// given a margin of 1.5x.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct MemoryModel {
+    /// Network activations per predicted pixel (all candidates' frames).
+    pub bytes_per_pixel: u64,
+    /// Attention over each candidate's tokens (`frames x tokens per frame`, squared); 0 for
+    /// models without attention across the clip.
+    pub bytes_per_token_pair: u64,
+}
 
 /// What the model thread needs to know before a request is queued.
 #[derive(Debug, Clone)]
@@ -16,9 +33,31 @@ pub struct ModelLimits {
     /// The one frame size (square) the model takes, when it takes only one: the pixel-space
     /// model pools and upsamples by a fixed factor. Cameras must match it.
     pub frame_size: Option<u32>,
+    /// How working memory grows with the request's shapes.
+    pub memory: MemoryModel,
 }
 
 impl ModelLimits {
+    /// Working memory of `request` on this model: the initial frame (bytes and tensor), each
+    /// candidate's action video and predicted frames (bytes and tensors), the network's
+    /// activations per pixel and, for attention over the clip, per token pair.
+    pub fn memory_cost(&self, request: &ValidGenerateRollouts) -> MemoryCost {
+        let (w, h) = request.initial_frame.dimensions();
+        let pixels = u64::from(w) * u64::from(h);
+        let (m, rows) = (request.num_candidates() as u64, request.rows() as u64);
+        let frame_pixels = m * rows * pixels;
+        let per_pixel = 2 * (RGB8 + RGB_F32) + self.memory.bytes_per_pixel;
+        let s = self.spatial_factor.max(1) as u64;
+        let tokens = rows * pixels / (s * s);
+        let attention = m * tokens * tokens * self.memory.bytes_per_token_pair;
+        let bytes = pixels * (RGB8 + RGB_F32) + frame_pixels * per_pixel + attention;
+        MemoryCost {
+            bytes,
+            fields: "candidates",
+            shapes: format!("{m} candidates x {rows} frames of {w}x{h} pixels (`camera`)"),
+        }
+    }
+
     /// Model-dependent checks: row count, frame size and instruction; returns the task id.
     pub fn check(&self, request: &ValidGenerateRollouts) -> Result<u32, ValidationError> {
         let r = self.temporal_factor;
@@ -107,6 +146,10 @@ mod tests {
             temporal_factor: 4,
             spatial_factor: 8,
             frame_size: None,
+            memory: MemoryModel {
+                bytes_per_pixel: 100,
+                bytes_per_token_pair: 10,
+            },
         };
         let emb = Embodiments::load(&pelican_embodiment::registry::bundled_robots_dir()).unwrap();
         assert_eq!(limits.check(&request(&emb, 64, 5, "pick")).unwrap(), 0);
@@ -126,6 +169,10 @@ mod tests {
             temporal_factor: 1,
             spatial_factor: 1,
             frame_size: Some(64),
+            memory: MemoryModel {
+                bytes_per_pixel: 40,
+                bytes_per_token_pair: 0,
+            },
         };
         let emb = Embodiments::load(&pelican_embodiment::registry::bundled_robots_dir()).unwrap();
         for rows in [2, 3, 17] {
@@ -138,5 +185,37 @@ mod tests {
         let err = limits.check(&request(&emb, 32, 5, "pick")).unwrap_err();
         assert_eq!(err.field, "initial_frame");
         assert!(err.to_string().contains("64x64"), "{err}");
+    }
+
+    #[test]
+    fn memory_grows_with_candidates_frames_and_pixels_and_attention_quadratically() {
+        let limits = ModelLimits {
+            tasks: vec!["pick".into()],
+            temporal_factor: 4,
+            spatial_factor: 16,
+            frame_size: None,
+            memory: MemoryModel {
+                bytes_per_pixel: 100,
+                bytes_per_token_pair: 10,
+            },
+        };
+        let emb = Embodiments::load(&pelican_embodiment::registry::bundled_robots_dir()).unwrap();
+        let cost = limits.memory_cost(&request(&emb, 64, 5, "pick"));
+        // 64x64 pixels; one candidate of 5 frames; 16 tokens per frame, 80 per clip.
+        let pixels = 64 * 64;
+        let expected = pixels * 15 + 5 * pixels * (2 * 15 + 100) + 80 * 80 * 10;
+        assert_eq!(cost.bytes, expected);
+        assert_eq!(cost.fields, "candidates");
+        assert!(
+            cost.shapes.contains("1 candidates x 5 frames of 64x64"),
+            "{}",
+            cost.shapes
+        );
+        // Four times the pixels: four times the frames' share, sixteen times attention's.
+        let big = limits.memory_cost(&request(&emb, 128, 5, "pick"));
+        assert_eq!(
+            big.bytes,
+            4 * pixels * 15 + 5 * 4 * pixels * 130 + 320 * 320 * 10
+        );
     }
 }

@@ -27,7 +27,7 @@ use super::TASKS_FILE;
 use super::backbone::{
     FinishedCandidate, RolloutJob, RolloutTimings, WorldModelBackbone, unavailable,
 };
-use super::limits::ModelLimits;
+use super::limits::{MemoryModel, ModelLimits};
 use crate::backend::config::BackendConfig;
 use crate::components::Component;
 use crate::error::EngineError;
@@ -79,6 +79,12 @@ impl PixelBackbone {
             temporal_factor: 1,
             spatial_factor: 1,
             frame_size: Some(cfg.frame_size as u32),
+            // Measured: 53 B per predicted pixel (64x64, M = 1 and 8), frames and tensors
+            // included; with a 1.5x margin. Convolutions hold no clip-wide attention.
+            memory: MemoryModel {
+                bytes_per_pixel: 40,
+                bytes_per_token_pair: 0,
+            },
         };
         let versions = vec![ModelVersion::of_dirs("world_model", &[dir])?];
         Ok(Self {
