@@ -262,3 +262,34 @@ fn render_validation_is_public_for_the_fuzzers() {
     assert!(err.starts_with("`actions.values`"), "{err}");
     embodiments::render_request(&emb, render("franka_panda", camera(&emb, 64, 64), 2)).unwrap();
 }
+
+#[test]
+fn an_out_of_limit_joint_is_named_in_the_api_terms() {
+    let emb = registry();
+    let mut zeros = still(5);
+    zeros.values.iter_mut().for_each(|v| *v = 0.0);
+    let request = v1::GenerateRolloutsRequest {
+        initial_frame: Some(frame(64, 64)),
+        instruction: "pick up the cube".into(),
+        robot: "franka_panda".into(),
+        camera: Some(camera(&emb, 64, 64)),
+        candidates: vec![still(5), zeros.clone()],
+        ..Default::default()
+    };
+    let err = invalid_field(rollouts::rollouts_request(&emb, request.clone()));
+    // The robot, the joint, the value, the limit and the request option that clamps.
+    assert!(
+        err.starts_with("`candidates[1].values`: robot `franka_panda`: row 0, column 3"),
+        "{err}"
+    );
+    assert!(
+        err.contains("panda_joint4") && err.contains("value 0 outside the limit [-3.07"),
+        "{err}"
+    );
+    assert!(err.contains("set `clamp_to_limits`"), "{err}");
+    assert!(!err.contains("Clamp::"), "{err}");
+    // Opting in clamps instead.
+    let mut clamped = request;
+    clamped.candidates[1].clamp_to_limits = true;
+    rollouts::rollouts_request(&emb, clamped).unwrap();
+}

@@ -88,7 +88,7 @@ pub enum EmbodimentError {
     },
     /// A value lies outside its allowed range and clamping was not requested.
     #[error(
-        "row {row}, column {column} ({what}): value {value} outside the limit [{lower}, {upper}] (pass Clamp::Clamp to clamp)"
+        "row {row}, column {column} ({what}): value {value} outside the limit [{lower}, {upper}]"
     )]
     OutOfLimits {
         /// Zero-based row index.

@@ -74,6 +74,18 @@ fn invalid(field: &FieldPath, error: EmbodimentError) -> EngineError {
     EngineError::Invalid(field.error(error.to_string()))
 }
 
+/// A trajectory error in the API's terms: which robot, and for a value outside its limit the
+/// request option that clamps instead of refusing.
+fn invalid_rows(field: &FieldPath, robot: &Robot, error: EmbodimentError) -> EngineError {
+    let hint = match error {
+        EmbodimentError::OutOfLimits { .. } => {
+            "; set `clamp_to_limits` on the trajectory to clamp such values instead"
+        }
+        _ => "",
+    };
+    EngineError::Invalid(field.error(format!("robot `{}`: {error}{hint}", robot.name())))
+}
+
 impl Embodiments {
     /// Loads every robot folder under `dir`.
     pub fn load(dir: &Path) -> Result<Self, EngineError> {
@@ -201,12 +213,12 @@ impl Embodiments {
         let native = match layout {
             Layout::UrdfJointOrder => ActionRows::Native(&rows)
                 .to_native(robot, clamp)
-                .map_err(|e| invalid(&values_field, e))?,
+                .map_err(|e| invalid_rows(&values_field, robot, e))?,
             Layout::Unified => {
                 let unified = unified_rows(&rows).map_err(|e| invalid(&values_field, e))?;
                 ActionRows::Unified(&unified)
                     .to_native(robot, clamp)
-                    .map_err(|e| invalid(&values_field, e))?
+                    .map_err(|e| invalid_rows(&values_field, robot, e))?
             }
         };
         Ok(ValidTrajectory { native })
