@@ -32,6 +32,14 @@ RAYON_NUM_THREADS=1 MALLOC_MMAP_THRESHOLD_=4000000000 MALLOC_TRIM_THRESHOLD_=400
   $BIN train world-model --config $OUT/world_model_pixel_train.json \
     --episodes "$DATA/train_pixel" --out "$DATA/world_model_pixel" \
     2>&1 | tee "$LOGS/world_model_pixel.log"
+#    Then 5,000 more steps in the same folder (a warm restart: peak 1e-3, cosine to 5 % at step
+#    10,000); the trainer resumes a folder with a larger step count, each step's randomness
+#    coming from the seed and the step number.
+RAYON_NUM_THREADS=1 MALLOC_MMAP_THRESHOLD_=4000000000 MALLOC_TRIM_THRESHOLD_=4000000000 \
+  MALLOC_TOP_PAD_=200000000 \
+  $BIN train world-model --config $OUT/world_model_pixel_continue.json \
+    --episodes "$DATA/train_pixel" --out "$DATA/world_model_pixel" \
+    2>&1 | tee "$LOGS/world_model_pixel_continue.log"
 mkdir -p $OUT/world_model
 cp "$DATA"/world_model_pixel/{config.json,model.safetensors,tasks.json} $OUT/world_model/
 chmod 644 $OUT/world_model/*
