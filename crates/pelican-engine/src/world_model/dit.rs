@@ -119,11 +119,14 @@ impl DitBackbone {
             temporal_factor: tokenizer.temporal_factor(),
             spatial_factor: tokenizer.spatial_factor(),
             frame_size: None,
-            // Measured: 105 B per predicted pixel and 6 B per token pair (64x64 and 256x256
-            // cameras, M = 1 and 8), frames and tensors included; with a 1.5x margin.
+            // Fitted to peak RSS of this build: 105 B per predicted pixel (64x64 and 256x256
+            // cameras, M = 1 and 8, 17 rows); the attention term covers a 1024x1024 camera
+            // (1 candidate, 5 rows: 11.3 GB measured, 16.7 GB estimated) and overestimates
+            // 256x256 at M = 8 by 3.6x (1.9 GB measured).
             memory: MemoryModel {
                 bytes_per_pixel: 115,
-                bytes_per_token_pair: 9,
+                bytes_per_token_pair: 38,
+                pixels_per_token: 256,
             },
         };
         let versions = vec![

@@ -9,16 +9,18 @@ use crate::validation::{FieldPath, ValidationError};
 const RGB8: u64 = 3;
 const RGB_F32: u64 = 12;
 
-/// How a backbone's working memory grows with a request's shapes, measured on this build
-/// (peak RSS of `pelican rollout` at M = 1 and M = 8; docs/ARCHITECTURE.md, "Admission") and
-/// given a margin of 1.5x.
+/// How a backbone's working memory grows with a request's shapes, fitted to peak-RSS
+/// measurements of this build (docs/ARCHITECTURE.md, "Admission") so that it never falls below
+/// what was measured, with a margin of 1.5x at the largest measured size.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct MemoryModel {
     /// Network activations per predicted pixel (all candidates' frames).
     pub bytes_per_pixel: u64,
-    /// Attention over each candidate's tokens (`frames x tokens per frame`, squared); 0 for
-    /// models without attention across the clip.
+    /// Attention over each candidate's tokens (`frames x pixels / pixels_per_token`,
+    /// squared); 0 for models without attention across the clip.
     pub bytes_per_token_pair: u64,
+    /// Frame pixels per attention token (the tokenizer's patch times the DiT's patch).
+    pub pixels_per_token: u64,
 }
 
 /// What the model thread needs to know before a request is queued.
@@ -47,8 +49,7 @@ impl ModelLimits {
         let (m, rows) = (request.num_candidates() as u64, request.rows() as u64);
         let frame_pixels = m * rows * pixels;
         let per_pixel = 2 * (RGB8 + RGB_F32) + self.memory.bytes_per_pixel;
-        let s = self.spatial_factor.max(1) as u64;
-        let tokens = rows * pixels / (s * s);
+        let tokens = rows * pixels / self.memory.pixels_per_token.max(1);
         let attention = m * tokens * tokens * self.memory.bytes_per_token_pair;
         let bytes = pixels * (RGB8 + RGB_F32) + frame_pixels * per_pixel + attention;
         MemoryCost {
@@ -149,6 +150,7 @@ mod tests {
             memory: MemoryModel {
                 bytes_per_pixel: 100,
                 bytes_per_token_pair: 10,
+                pixels_per_token: 256,
             },
         };
         let emb = Embodiments::load(&pelican_embodiment::registry::bundled_robots_dir()).unwrap();
@@ -172,6 +174,7 @@ mod tests {
             memory: MemoryModel {
                 bytes_per_pixel: 40,
                 bytes_per_token_pair: 0,
+                pixels_per_token: 1,
             },
         };
         let emb = Embodiments::load(&pelican_embodiment::registry::bundled_robots_dir()).unwrap();
@@ -197,6 +200,7 @@ mod tests {
             memory: MemoryModel {
                 bytes_per_pixel: 100,
                 bytes_per_token_pair: 10,
+                pixels_per_token: 256,
             },
         };
         let emb = Embodiments::load(&pelican_embodiment::registry::bundled_robots_dir()).unwrap();

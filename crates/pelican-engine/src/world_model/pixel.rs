@@ -84,6 +84,7 @@ impl PixelBackbone {
             memory: MemoryModel {
                 bytes_per_pixel: 40,
                 bytes_per_token_pair: 0,
+                pixels_per_token: 1,
             },
         };
         let versions = vec![ModelVersion::of_dirs("world_model", &[dir])?];
