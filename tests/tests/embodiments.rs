@@ -116,7 +116,7 @@ async fn render_action_video_equals_the_library_render() {
                 values: rows.concat(),
                 clamp_to_limits: false,
             }),
-            format: v1::ImageFormat::RawRgb8 as i32,
+            frame_format: v1::ImageFormat::RawRgb8 as i32,
             overlay_background: None,
         })
         .await
@@ -158,7 +158,7 @@ async fn render_action_video_equals_the_library_render() {
                 values: rows[0].clone(),
                 clamp_to_limits: false,
             }),
-            format: v1::ImageFormat::Unspecified as i32,
+            frame_format: v1::ImageFormat::Unspecified as i32,
             overlay_background: None,
         })
         .await
@@ -188,7 +188,7 @@ async fn invalid_render_requests_name_the_field() {
                 values,
                 clamp_to_limits: false,
             }),
-            format: 0,
+            frame_format: 0,
             overlay_background: None,
         };
     let err = client

@@ -69,7 +69,7 @@ fn render(robot: &str, camera: v1::Camera, rows: usize) -> v1::RenderActionVideo
         robot: robot.into(),
         camera: Some(camera),
         actions: Some(still(rows)),
-        format: v1::ImageFormat::Png as i32,
+        frame_format: v1::ImageFormat::Png as i32,
         overlay_background: None,
     }
 }
@@ -200,7 +200,7 @@ fn rollout_and_selection_pixels_are_bounded() {
         camera: Some(camera(&emb, 512, 512)),
         candidates: (0..candidates).map(|_| still(rows)).collect(),
         seed: 0,
-        format: 0,
+        frame_format: 0,
         sampling_steps: 0,
     };
     // 32 x 64 x 512 x 512 = 2^29 pixels is the limit.
@@ -210,6 +210,14 @@ fn rollout_and_selection_pixels_are_bounded() {
     assert!(err.contains("536870912"), "{err}");
     let err = invalid_field(rollouts::rollouts_request(&emb, rollouts_request(33, 5)));
     assert!(err.contains("at most 32 entries"), "{err}");
+    // The encoding of returned frames is `frame_format` in every request (it was `format` here).
+    let mut encoding = rollouts_request(1, 5);
+    encoding.frame_format = 99;
+    let err = invalid_field(rollouts::rollouts_request(&emb, encoding));
+    assert!(
+        err.starts_with("`frame_format`: unknown ImageFormat 99"),
+        "{err}"
+    );
     let mut steps = rollouts_request(1, 5);
     steps.sampling_steps = 201;
     let err = invalid_field(rollouts::rollouts_request(&emb, steps));
@@ -219,7 +227,7 @@ fn rollout_and_selection_pixels_are_bounded() {
     );
 
     let select = |interpolate_to: u32| v1::SelectActionRequest {
-        observation: Some(frame(2048, 2048)),
+        initial_frame: Some(frame(2048, 2048)),
         instruction: "pick up the cube".into(),
         robot: "franka_panda".into(),
         camera: Some(camera(&emb, 2048, 2048)),
@@ -261,6 +269,13 @@ fn render_validation_is_public_for_the_fuzzers() {
     );
     assert!(err.starts_with("`actions.values`"), "{err}");
     embodiments::render_request(&emb, render("franka_panda", camera(&emb, 64, 64), 2)).unwrap();
+    let mut encoding = render("franka_panda", camera(&emb, 64, 64), 2);
+    encoding.frame_format = 99;
+    let err = invalid_field(embodiments::render_request(&emb, encoding).map(|_| ()));
+    assert!(
+        err.starts_with("`frame_format`: unknown ImageFormat 99"),
+        "{err}"
+    );
 }
 
 #[test]

@@ -32,7 +32,7 @@ fn request(emb: &Embodiments, candidates: usize) -> v1::GenerateRolloutsRequest 
         camera: Some(small_camera(emb)),
         candidates: (0..candidates).map(|m| panda_trajectory(m, ROWS)).collect(),
         seed: 1,
-        format: v1::ImageFormat::RawRgb8 as i32,
+        frame_format: v1::ImageFormat::RawRgb8 as i32,
         sampling_steps: 0,
     }
 }

@@ -33,7 +33,7 @@ fn request(emb: &Embodiments, candidates: usize, seed: u64) -> v1::GenerateRollo
         camera: Some(small_camera(emb)),
         candidates: (0..candidates).map(|m| panda_trajectory(m, ROWS)).collect(),
         seed,
-        format: v1::ImageFormat::RawRgb8 as i32,
+        frame_format: v1::ImageFormat::RawRgb8 as i32,
         sampling_steps: 0,
     }
 }
@@ -136,7 +136,7 @@ async fn generate_rollouts_streams_every_candidate() {
 
     // PNG frames decode to the raw ones.
     let mut png = request(&emb, 1, 7);
-    png.format = v1::ImageFormat::Png as i32;
+    png.frame_format = v1::ImageFormat::Png as i32;
     let mut stream = client.generate_rollouts(png).await.unwrap().into_inner();
     let first = stream.next().await.unwrap().unwrap();
     assert!(stream.next().await.is_none());

@@ -26,7 +26,7 @@ fn request(emb: &Embodiments, candidates: usize, rows: usize) -> v1::GenerateRol
         camera: Some(small_camera(emb)),
         candidates: (0..candidates).map(|m| panda_trajectory(m, rows)).collect(),
         seed: 3,
-        format: v1::ImageFormat::RawRgb8 as i32,
+        frame_format: v1::ImageFormat::RawRgb8 as i32,
         sampling_steps: 0,
     }
 }
@@ -76,7 +76,7 @@ async fn the_pixel_backbone_streams_rollouts_steered_by_the_actions() {
     .await;
     let mut client = RolloutsClient::new(server.channel().await);
 
-    // Any row count from 2 works (one frame per step); frame 0 is the observation itself.
+    // Any row count from 2 works (one frame per step); frame 0 is the initial frame itself.
     for rows in [2, 3, 5] {
         let out = generate(&mut client, request(&emb, 3, rows)).await.unwrap();
         assert_eq!(out.iter().map(|c| c.0).collect::<Vec<_>>(), vec![0, 1, 2]);
@@ -85,7 +85,7 @@ async fn the_pixel_backbone_streams_rollouts_steered_by_the_actions() {
         };
         for (_, frames) in &out {
             assert_eq!(frames.len(), rows);
-            assert_eq!(frames[0], first.rgb8, "frame 0 is the observation");
+            assert_eq!(frames[0], first.rgb8, "frame 0 is the initial frame");
             assert_ne!(
                 frames[rows - 1],
                 first.rgb8,

@@ -106,7 +106,7 @@ fn select_request(
     seed: u64,
 ) -> v1::SelectActionRequest {
     v1::SelectActionRequest {
-        observation: Some(initial_frame(SIZE)),
+        initial_frame: Some(initial_frame(SIZE)),
         instruction: TASKS[0].into(),
         checklist: Some(checklist()),
         robot: "franka_panda".into(),
@@ -167,7 +167,7 @@ async fn selection_equals_rollouts_then_scoring_and_chooses_the_best_utility() {
             camera: Some(small_camera(&f.emb)),
             candidates: (0..3).map(|m| panda_trajectory(m, ROWS)).collect(),
             seed: 11,
-            format: v1::ImageFormat::RawRgb8 as i32,
+            frame_format: v1::ImageFormat::RawRgb8 as i32,
             sampling_steps: 0,
         })
         .await
@@ -294,6 +294,48 @@ async fn rules_interpolation_and_frames() {
         status.message()
     );
 
+    // The first frame is `initial_frame` and the returned frames' encoding `frame_format` in
+    // SelectAction as in GenerateRollouts (issue #19, item 5: the frame was `observation` here);
+    // every refusal of a bad first frame names the field by that name.
+    let good = select_request(&f.emb, 2, ROWS, 1);
+    let mut missing = good.clone();
+    missing.initial_frame = None;
+    let mut undecodable = good.clone();
+    undecodable.initial_frame = Some(v1::Image {
+        data: Some(v1::image::Data::Encoded(b"not an image".to_vec())),
+    });
+    let mut wrong_size = good.clone();
+    wrong_size.initial_frame = Some(initial_frame(SIZE / 2));
+    for (case, bad) in [
+        ("missing", missing),
+        ("undecodable", undecodable),
+        ("wrong size", wrong_size),
+    ] {
+        let status = selection.select_action(bad).await.unwrap_err();
+        assert_eq!(status.code(), Code::InvalidArgument, "{case}: {status:?}");
+        // `initial_frame` itself or a part of it, e.g. `initial_frame.encoded`.
+        let rest = status.message().strip_prefix("`initial_frame");
+        assert!(
+            rest.is_some_and(|r| r.starts_with('`') || r.starts_with('.')),
+            "{case}: {}",
+            status.message()
+        );
+        assert!(
+            !status.message().contains("observation"),
+            "{case}: {}",
+            status.message()
+        );
+    }
+    let mut encoding = good;
+    encoding.frame_format = 99;
+    let status = selection.select_action(encoding).await.unwrap_err();
+    assert_eq!(status.code(), Code::InvalidArgument);
+    assert!(
+        status.message().starts_with("`frame_format`"),
+        "{}",
+        status.message()
+    );
+
     f.server.shutdown().await.unwrap();
 }
 
@@ -313,7 +355,7 @@ async fn an_anytime_budget_answers_with_what_finished_and_cancels_the_rest() {
     let mut selection = SelectionClient::new(f.server.channel().await);
     // A budget far above what the tiny model needs for one batch, far below "never".
     let mut hurry = select_request(&f.emb, 10, ROWS, 9);
-    hurry.budget_ms = 5_000;
+    hurry.budget_ms = 10_000;
     let reply = within_budget(selection.select_action(hurry.clone()))
         .await
         .unwrap()

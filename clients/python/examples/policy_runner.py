@@ -1,10 +1,10 @@
 """A policy-runner loop with Best-of-N action selection (report Sec. 4.7).
 
 Each control step, a toy Gaussian policy proposes M candidate action chunks in the unified
-28-d layout (report Sec. 3.2); the runner sends them with the current camera observation to
-``Selection.SelectAction`` and executes the chunk the server picks. A real runner would grab
-the observation from its camera and send the chunk to its robot; here the "robot" simply
-reaches the chunk's last configuration and the observation is a synthetic frame.
+28-d layout (report Sec. 3.2); the runner sends them with the current camera frame (the
+request's ``initial_frame``) to ``Selection.SelectAction`` and executes the chunk the server
+picks. A real runner would grab the frame from its camera and send the chunk to its robot; here
+the "robot" simply reaches the chunk's last configuration and the frame is synthetic.
 
 The policy asks the server about the robot first (``Embodiments.DescribeRobot``): it starts
 in the middle of every arm joint's range, moves toward a goal inside the ranges and keeps every
@@ -158,7 +158,7 @@ class GaussianPolicy:
         return chunks
 
 
-def synthetic_observation(camera: Camera, step: int) -> np.ndarray:
+def synthetic_frame(camera: Camera, step: int) -> np.ndarray:
     """Stands in for a camera frame: a gradient that changes with the step."""
     ys = np.linspace(0, 255, camera.height, dtype=np.float64)[:, None]
     xs = np.linspace(0, 255, camera.width, dtype=np.float64)[None, :]
@@ -204,8 +204,8 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     )
     # Defaults fit the embedded default (`pelican serve` on models/demo): its world model was
     # trained on 64 x 64 frames of one task.
-    parser.add_argument("--width", type=int, default=64, help="observation width in pixels")
-    parser.add_argument("--height", type=int, default=64, help="observation height in pixels")
+    parser.add_argument("--width", type=int, default=64, help="camera frame width in pixels")
+    parser.add_argument("--height", type=int, default=64, help="camera frame height in pixels")
     parser.add_argument(
         "--instruction",
         default="put the red cube on the plate",
@@ -275,7 +275,7 @@ def main(argv: list[str] | None = None) -> int:
             return EXIT_UNAVAILABLE
         limits, robot = described
         if args.camera_name:
-            # The observation must have the registry camera's size.
+            # The first frame must have the registry camera's size.
             registry = robot.default_cameras.get(args.camera_name)
             if isinstance(registry, Camera):
                 camera = registry
@@ -291,11 +291,11 @@ def main(argv: list[str] | None = None) -> int:
         start = state.copy()
         for step in range(args.steps):
             chunks = policy.sample(state, args.candidates)
-            observation = synthetic_observation(camera, step)
+            initial_frame = synthetic_frame(camera, step)
             chosen = 0
             try:
                 result = client.select_action(
-                    observation,
+                    initial_frame,
                     args.instruction,
                     args.robot,
                     camera_spec,

@@ -236,7 +236,7 @@ def test_select_request_carries_every_option():
         return_frames=True,
         frame_format="png",
     )
-    assert request.observation.raw.width == 320
+    assert request.initial_frame.raw.width == 320
     assert len(request.candidates) == 2 and request.candidates[1].values[0] == pytest.approx(0.1)
     assert request.rule.WhichOneof("rule") == "top_k" and request.rule.top_k.k == 2
     assert getattr(request, "lambda") == pytest.approx(0.3)
@@ -269,15 +269,15 @@ def test_select_request_carries_every_option():
         ),
         (dict(checklist=["a"]), TypeError, "checklist must be a Checklist or None"),
         (
-            dict(observation=np.zeros((2, 2, 3), np.float64)),
+            dict(initial_frame=np.zeros((2, 2, 3), np.float64)),
             ValueError,
-            "observation must have dtype uint8",
+            "initial_frame must have dtype uint8",
         ),
     ],
 )
 def test_select_request_errors(kwargs, error, match):
     args = dict(
-        observation=rgb(2, 2),
+        initial_frame=rgb(2, 2),
         instruction="x",
         robot="r",
         camera="cam",
@@ -286,6 +286,43 @@ def test_select_request_errors(kwargs, error, match):
     args.update(kwargs)
     with pytest.raises(error, match=match):
         build.select_request(**args)
+
+
+def test_select_request_observation_is_a_deprecated_alias_of_initial_frame():
+    chunks = [np.zeros((2, 28))]
+    with pytest.warns(DeprecationWarning, match="'observation' is deprecated, use 'initial_frame'"):
+        old = build.select_request(
+            observation=rgb(2, 3), instruction="x", robot="r", camera="cam", candidates=chunks
+        )
+    new = build.select_request(
+        initial_frame=rgb(2, 3), instruction="x", robot="r", camera="cam", candidates=chunks
+    )
+    assert old == new and new.initial_frame.raw.width == 3
+    with pytest.raises(TypeError, match="both 'initial_frame' and its deprecated alias"):
+        build.select_request(
+            initial_frame=rgb(2, 2),
+            observation=rgb(2, 2),
+            instruction="x",
+            robot="r",
+            camera="cam",
+            candidates=chunks,
+        )
+
+
+def test_rollouts_and_render_requests_name_the_first_frame_and_frame_format_as_selection():
+    # One name for one concept across the API: `initial_frame` and `frame_format`.
+    chunks = [np.zeros((2, 28))]
+    rollouts = build.rollouts_request(rgb(2, 3), "x", "r", "cam", chunks, frame_format="png")
+    assert rollouts.initial_frame.raw.width == 3
+    assert rollouts.frame_format == common_pb2.IMAGE_FORMAT_PNG
+    select = build.select_request(rgb(2, 3), "x", "r", "cam", chunks, frame_format="png")
+    assert select.initial_frame == rollouts.initial_frame
+    assert select.frame_format == rollouts.frame_format
+    render = build.render_request("r", "cam", np.zeros((2, 28)), frame_format="png")
+    assert render.frame_format == common_pb2.IMAGE_FORMAT_PNG
+    assert build.render_request("r", "cam", np.zeros((2, 28))).frame_format == (
+        common_pb2.IMAGE_FORMAT_RAW_RGB8
+    )
 
 
 # --- ranking ------------------------------------------------------------------------------

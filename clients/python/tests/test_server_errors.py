@@ -27,7 +27,7 @@ from pelican_client import (
 from pelican_client.v1 import selection_pb2_grpc
 
 CAMERA = Camera(fx=200.0, fy=200.0, cx=32.0, cy=24.0, width=64, height=48, t_cam=np.eye(4))
-OBSERVATION = np.zeros((48, 64, 3), dtype=np.uint8)
+FIRST_FRAME = np.zeros((48, 64, 3), dtype=np.uint8)
 CHUNKS = [np.zeros((5, 28)), np.full((5, 28), 0.01)]
 
 
@@ -105,7 +105,9 @@ def test_score_rollouts_without_evaluator_is_unavailable(client):
 
 def test_generate_rollouts_without_world_model_is_unavailable(client):
     with pytest.raises(Unavailable) as caught:
-        list(client.generate_rollouts(OBSERVATION, "stack the cube", "franka_panda", CAMERA, CHUNKS))
+        list(
+            client.generate_rollouts(FIRST_FRAME, "stack the cube", "franka_panda", CAMERA, CHUNKS)
+        )
     assert caught.value.code == grpc.StatusCode.UNAVAILABLE
     assert caught.value.method == "pelican.v1.Rollouts/GenerateRollouts"
     assert "world model backend is not loaded" in caught.value.message
@@ -114,11 +116,33 @@ def test_generate_rollouts_without_world_model_is_unavailable(client):
 
 def test_select_action_without_models_is_unavailable(client):
     with pytest.raises(Unavailable) as caught:
-        client.select_action(OBSERVATION, "stack the cube", "franka_panda", CAMERA, CHUNKS)
+        client.select_action(FIRST_FRAME, "stack the cube", "franka_panda", CAMERA, CHUNKS)
     assert caught.value.code == grpc.StatusCode.UNAVAILABLE
     assert caught.value.method == "pelican.v1.Selection/SelectAction"
     assert "Best-of-N selection engine is not loaded" in caught.value.message
     assert "--world-model" in caught.value.message and "--evaluator" in caught.value.message
+
+
+def test_select_action_keeps_the_deprecated_observation_keyword(client):
+    # The request field is `initial_frame` (it was `observation`); the old keyword still works.
+    with pytest.warns(DeprecationWarning, match="'observation' is deprecated, use 'initial_frame'"):
+        with pytest.raises(Unavailable):
+            client.select_action(
+                observation=FIRST_FRAME,
+                instruction="stack the cube",
+                robot="franka_panda",
+                camera=CAMERA,
+                candidates=CHUNKS,
+            )
+    with pytest.raises(TypeError, match="both 'initial_frame' and its deprecated alias"):
+        client.select_action(
+            initial_frame=FIRST_FRAME,
+            observation=FIRST_FRAME,
+            instruction="stack the cube",
+            robot="franka_panda",
+            camera=CAMERA,
+            candidates=CHUNKS,
+        )
 
 
 def test_deadline_exceeded(client):
@@ -175,7 +199,7 @@ def test_resource_exhausted_carries_retry_after():
     try:
         with PelicanClient(f"127.0.0.1:{port}", timeout=5.0) as client:
             with pytest.raises(ResourceExhausted) as caught:
-                client.select_action(OBSERVATION, "stack", "franka_panda", CAMERA, CHUNKS)
+                client.select_action(FIRST_FRAME, "stack", "franka_panda", CAMERA, CHUNKS)
     finally:
         grpc_server.stop(grace=None)
     assert caught.value.retry_after_s == 2.0

@@ -116,7 +116,7 @@ pub struct JudgeRequest {
 pub struct JudgedCandidate {
     /// Index into the request's candidates.
     pub index: usize,
-    /// Predicted frames, frame 0 being the decoded observation.
+    /// Predicted frames, frame 0 being the decoded initial frame.
     pub frames: Vec<RgbImage>,
     pub score: Score,
     pub timings: RolloutTimings,

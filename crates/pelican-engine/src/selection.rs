@@ -2,7 +2,7 @@
 //! model, score the predicted videos with the evaluator, and choose by the utility
 //! u = a (q + lambda (1 - q) p) with argmax (the report's rule), softmax sampling or top-k.
 //!
-//! Repeats are answered from a content-addressed cache: the key hashes the observation, the
+//! Repeats are answered from a content-addressed cache: the key hashes the first frame, the
 //! candidates (after interpolation), instruction, checklist, robot, camera, utility settings,
 //! seed and every model version, so a changed model can never serve a stale answer.
 

@@ -3,7 +3,7 @@
 use std::net::SocketAddr;
 
 /// Default largest gRPC message the server accepts or sends: enough for a 32-candidate
-/// SelectAction with a 480x640 PNG observation, small enough to bound memory per call.
+/// SelectAction with a 480x640 PNG `initial_frame`, small enough to bound memory per call.
 pub const DEFAULT_MAX_MESSAGE_BYTES: usize = 64 * 1024 * 1024;
 
 #[derive(Debug, Clone)]

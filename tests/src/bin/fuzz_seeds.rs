@@ -57,7 +57,7 @@ fn registry_camera() -> v1::Camera {
 
 fn select_action(emb: &Embodiments) -> Vec<Vec<u8>> {
     let base = v1::SelectActionRequest {
-        observation: Some(frame(SIDE, 0)),
+        initial_frame: Some(frame(SIDE, 0)),
         instruction: "put the red cube on the plate".into(),
         checklist: Some(checklist()),
         robot: "franka_panda".into(),
@@ -88,11 +88,11 @@ fn generate_rollouts(emb: &Embodiments) -> Vec<Vec<u8>> {
         camera: Some(camera(emb)),
         candidates: (0..2).map(|m| panda_trajectory(m, 4)).collect(),
         seed: 1,
-        format: v1::ImageFormat::RawRgb8 as i32,
+        frame_format: v1::ImageFormat::RawRgb8 as i32,
         sampling_steps: 0,
     };
     let mut png = base.clone();
-    png.format = v1::ImageFormat::Png as i32;
+    png.frame_format = v1::ImageFormat::Png as i32;
     png.camera = Some(registry_camera());
     png.sampling_steps = 4;
     vec![base.encode_to_vec(), png.encode_to_vec()]

@@ -194,7 +194,7 @@ impl Caller {
         let result: Result<(), tonic::Status> = match kind {
             Kind::Select => {
                 let mut request = tonic::Request::new(v1::SelectActionRequest {
-                    observation: Some(initial_frame(SIZE)),
+                    initial_frame: Some(initial_frame(SIZE)),
                     instruction: TASKS[0].into(),
                     checklist: Some(checklist()),
                     robot: "franka_panda".into(),

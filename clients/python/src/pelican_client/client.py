@@ -21,7 +21,7 @@ from pelican_client import results
 from pelican_client.errors import DeadlineExceeded, NotFound, Unavailable, from_rpc_error
 from pelican_client.images import ImageEncoding
 from pelican_client.inputs import ActionLayoutName, Bootstrap, CameraSpec, Checklist, Rule
-from pelican_client.request_builders import FrameFormat
+from pelican_client.request_builders import FrameFormat, _renamed_keyword
 from pelican_client.v1 import (
     embodiments_pb2,
     embodiments_pb2_grpc,
@@ -72,7 +72,7 @@ class PelicanClient:
 
     ``timeout`` is the default deadline of unary calls in seconds and ``stream_timeout`` that of
     server streams (``watch_evaluation``, ``generate_rollouts``); each method also takes its own
-    ``timeout``. ``image_encoding`` chooses how observations are sent: ``"raw"`` RGB8 with an
+    ``timeout``. ``image_encoding`` chooses how images are sent: ``"raw"`` RGB8 with an
     explicit shape (default) or ``"png"``. ``metadata`` is added to every call (e.g. an
     ``authorization`` header); ``credentials`` switches to TLS.
 
@@ -318,9 +318,10 @@ class PelicanClient:
 
     # --- Selection ------------------------------------------------------------------------
 
+    @_renamed_keyword("observation", "initial_frame")
     def select_action(
         self,
-        observation: object,
+        initial_frame: object,
         instruction: str,
         robot: str,
         camera: CameraSpec,
@@ -339,7 +340,9 @@ class PelicanClient:
         timeout: Optional[float] = None,
     ) -> results.SelectionResult:
         """Best-of-N selection (Sec. 4.7): imagines each [rows, width] candidate chunk from the
-        [H, W, 3] uint8 observation, scores it and picks one by ``rule``."""
+        [H, W, 3] uint8 first frame (the current camera image), scores it and picks one by
+        ``rule``. ``observation=`` is a deprecated alias of ``initial_frame=`` (the request
+        field was renamed; it warns)."""
         request = build.select_request(**self._builder_args(locals()))
         return self._unary(
             "pelican.v1.Selection/SelectAction",

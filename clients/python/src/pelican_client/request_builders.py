@@ -6,7 +6,9 @@ that a caller who wants the raw stubs can still build requests the same way the 
 
 from __future__ import annotations
 
-from typing import Literal, Optional, Sequence
+import functools
+import warnings
+from typing import Any, Callable, Literal, Optional, Sequence, TypeVar
 
 import numpy as np
 
@@ -50,6 +52,34 @@ _FRAME_FORMATS = {
     "raw": common_pb2.IMAGE_FORMAT_RAW_RGB8,
     "png": common_pb2.IMAGE_FORMAT_PNG,
 }
+
+
+_F = TypeVar("_F", bound=Callable[..., Any])
+
+
+def _renamed_keyword(old: str, new: str) -> Callable[[_F], _F]:
+    """Accepts the keyword argument ``old`` as a deprecated alias of ``new``, with a
+    :class:`DeprecationWarning`: the keyword was renamed to follow a proto field's new name."""
+
+    def decorate(function: _F) -> _F:
+        @functools.wraps(function)
+        def wrapper(*args: Any, **kwargs: Any) -> Any:
+            if old in kwargs:
+                name = function.__qualname__
+                if new in kwargs:
+                    raise TypeError(f"{name}() got both {new!r} and its deprecated alias {old!r}")
+                warnings.warn(
+                    f"{name}(): the keyword {old!r} is deprecated, use {new!r} (the request "
+                    f"field's name)",
+                    DeprecationWarning,
+                    stacklevel=2,
+                )
+                kwargs[new] = kwargs.pop(old)
+            return function(*args, **kwargs)
+
+        return wrapper  # type: ignore[return-value]
+
+    return decorate
 
 
 def frame_format_to_proto(frame_format: FrameFormat) -> int:
@@ -210,8 +240,9 @@ def score_request(
     return request
 
 
+@_renamed_keyword("observation", "initial_frame")
 def select_request(
-    observation: object,
+    initial_frame: object,
     instruction: str,
     robot: str,
     camera: CameraSpec,
@@ -229,9 +260,10 @@ def select_request(
     clamp_to_limits: bool = False,
     encoding: ImageEncoding = "raw",
 ) -> selection_pb2.SelectActionRequest:
-    """``SelectActionRequest``: observation [H, W, 3] uint8, candidates [rows, width] each."""
+    """``SelectActionRequest``: the first frame [H, W, 3] uint8 (the current camera image),
+    candidates [rows, width] each. ``observation=`` is a deprecated alias of ``initial_frame=``."""
     request = selection_pb2.SelectActionRequest(
-        observation=image_to_proto("observation", observation, encoding),
+        initial_frame=image_to_proto("initial_frame", initial_frame, encoding),
         instruction=_text("instruction", instruction),
         robot=_text("robot", robot),
         camera=camera_to_proto(camera),
@@ -274,7 +306,7 @@ def rollouts_request(
         camera=camera_to_proto(camera),
         candidates=_candidates(candidates, layout, clamp_to_limits),
         seed=_non_negative_int("seed", seed),
-        format=frame_format_to_proto(frame_format),
+        frame_format=frame_format_to_proto(frame_format),
         sampling_steps=_non_negative_int("sampling_steps", sampling_steps),
     )
 
@@ -295,7 +327,7 @@ def render_request(
         robot=_text("robot", robot),
         camera=camera_to_proto(camera),
         actions=trajectory_to_proto("actions", actions, layout, clamp_to_limits),
-        format=frame_format_to_proto(frame_format),
+        frame_format=frame_format_to_proto(frame_format),
     )
     if overlay_background is not None:
         request.overlay_background.CopyFrom(

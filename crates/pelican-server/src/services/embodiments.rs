@@ -93,7 +93,7 @@ pub fn render_request(
         robot: robot_name,
         camera,
         actions,
-        format,
+        frame_format,
         overlay_background,
     } = request;
     let robot = robot(emb, &FieldPath::root("robot"), &robot_name)?;
@@ -125,9 +125,9 @@ pub fn render_request(
             )
         }
     };
-    let format = v1::ImageFormat::try_from(format).map_err(|_| {
+    let format = v1::ImageFormat::try_from(frame_format).map_err(|_| {
         EngineError::Invalid(
-            FieldPath::root("format").error(format!("unknown ImageFormat {format}")),
+            FieldPath::root("frame_format").error(format!("unknown ImageFormat {frame_format}")),
         )
     })?;
     Ok(ValidRender {

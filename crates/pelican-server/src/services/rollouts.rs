@@ -66,13 +66,12 @@ pub fn rollouts_request(
         camera,
         candidates,
         seed,
-        format,
+        frame_format,
         sampling_steps,
     } = request;
-    let format = image_format("format", format)?;
+    let frame_format = image_format("frame_format", frame_format)?;
     let input = RolloutsWire {
-        frame_field: "initial_frame",
-        frame: initial_frame,
+        initial_frame,
         instruction,
         robot,
         camera,
@@ -81,7 +80,10 @@ pub fn rollouts_request(
         sampling_steps,
     }
     .decode()?;
-    Ok((ValidGenerateRollouts::new(embodiments, input)?, format))
+    Ok((
+        ValidGenerateRollouts::new(embodiments, input)?,
+        frame_format,
+    ))
 }
 
 /// A wire image format, refusing unknown values.
@@ -92,10 +94,9 @@ pub(crate) fn image_format(field: &str, value: i32) -> Result<v1::ImageFormat, E
 }
 
 /// The rollout part of a request as it came off the wire (GenerateRollouts and SelectAction
-/// share it; only the frame's field name differs).
+/// share it, field names included: the first frame is `initial_frame` in both).
 pub(crate) struct RolloutsWire {
-    pub frame_field: &'static str,
-    pub frame: Option<v1::Image>,
+    pub initial_frame: Option<v1::Image>,
     pub instruction: String,
     pub robot: String,
     pub camera: Option<v1::Camera>,
@@ -109,8 +110,7 @@ impl RolloutsWire {
     /// checks robot, camera and trajectories.
     pub(crate) fn decode(self) -> Result<RolloutsInput, EngineError> {
         let Self {
-            frame_field,
-            frame,
+            initial_frame,
             instruction,
             robot,
             camera,
@@ -136,8 +136,9 @@ impl RolloutsWire {
                 ))
                 .into());
         }
-        let frame_field = FieldPath::root(frame_field);
-        let frame = frame.ok_or_else(|| EngineError::Invalid(frame_field.error("is required")))?;
+        let frame_field = FieldPath::root("initial_frame");
+        let frame =
+            initial_frame.ok_or_else(|| EngineError::Invalid(frame_field.error("is required")))?;
         let frame = images::decode(
             &frame_field,
             &frame,

@@ -75,7 +75,7 @@ pub fn select_request(
     request: v1::SelectActionRequest,
 ) -> Result<(ValidSelectAction, ResponseOptions), EngineError> {
     let v1::SelectActionRequest {
-        observation,
+        initial_frame,
         instruction,
         checklist,
         robot,
@@ -97,8 +97,7 @@ pub fn select_request(
         None,
     )?;
     let input = RolloutsWire {
-        frame_field: "observation",
-        frame: observation,
+        initial_frame,
         instruction,
         robot,
         camera,

@@ -108,18 +108,18 @@ class NamedCamera(_message.Message):
     def __init__(self, name: _Optional[str] = ..., camera: _Optional[_Union[_common_pb2.Camera, _Mapping]] = ...) -> None: ...
 
 class RenderActionVideoRequest(_message.Message):
-    __slots__ = ("robot", "camera", "actions", "format", "overlay_background")
+    __slots__ = ("robot", "camera", "actions", "frame_format", "overlay_background")
     ROBOT_FIELD_NUMBER: _ClassVar[int]
     CAMERA_FIELD_NUMBER: _ClassVar[int]
     ACTIONS_FIELD_NUMBER: _ClassVar[int]
-    FORMAT_FIELD_NUMBER: _ClassVar[int]
+    FRAME_FORMAT_FIELD_NUMBER: _ClassVar[int]
     OVERLAY_BACKGROUND_FIELD_NUMBER: _ClassVar[int]
     robot: str
     camera: _common_pb2.Camera
     actions: _common_pb2.ActionTrajectory
-    format: _common_pb2.ImageFormat
+    frame_format: _common_pb2.ImageFormat
     overlay_background: _common_pb2.Image
-    def __init__(self, robot: _Optional[str] = ..., camera: _Optional[_Union[_common_pb2.Camera, _Mapping]] = ..., actions: _Optional[_Union[_common_pb2.ActionTrajectory, _Mapping]] = ..., format: _Optional[_Union[_common_pb2.ImageFormat, str]] = ..., overlay_background: _Optional[_Union[_common_pb2.Image, _Mapping]] = ...) -> None: ...
+    def __init__(self, robot: _Optional[str] = ..., camera: _Optional[_Union[_common_pb2.Camera, _Mapping]] = ..., actions: _Optional[_Union[_common_pb2.ActionTrajectory, _Mapping]] = ..., frame_format: _Optional[_Union[_common_pb2.ImageFormat, str]] = ..., overlay_background: _Optional[_Union[_common_pb2.Image, _Mapping]] = ...) -> None: ...
 
 class RenderActionVideoResponse(_message.Message):
     __slots__ = ("frames", "points_behind_camera")

@@ -25,7 +25,7 @@ _sym_db = _symbol_database.Default()
 from pelican_client.v1 import common_pb2 as pelican_dot_v1_dot_common__pb2
 
 
-DESCRIPTOR = _descriptor_pool.Default().AddSerializedFile(b'\n\x19pelican/v1/rollouts.proto\x12\npelican.v1\x1a\x17pelican/v1/common.proto\"\x8c\x02\n\x17GenerateRolloutsRequest\x12(\n\rinitial_frame\x18\x01 \x01(\x0b\x32\x11.pelican.v1.Image\x12\x13\n\x0binstruction\x18\x02 \x01(\t\x12\r\n\x05robot\x18\x03 \x01(\t\x12\"\n\x06\x63\x61mera\x18\x04 \x01(\x0b\x32\x12.pelican.v1.Camera\x12\x30\n\ncandidates\x18\x05 \x03(\x0b\x32\x1c.pelican.v1.ActionTrajectory\x12\x0c\n\x04seed\x18\x06 \x01(\x04\x12\'\n\x06\x66ormat\x18\x07 \x01(\x0e\x32\x17.pelican.v1.ImageFormat\x12\x16\n\x0esampling_steps\x18\x08 \x01(\r\"\xa3\x01\n\x10RolloutCandidate\x12\x17\n\x0f\x63\x61ndidate_index\x18\x01 \x01(\r\x12!\n\x06\x66rames\x18\x02 \x03(\x0b\x32\x11.pelican.v1.Image\x12)\n\x07timings\x18\x03 \x01(\x0b\x32\x18.pelican.v1.StageTimings\x12(\n\x06models\x18\x04 \x03(\x0b\x32\x18.pelican.v1.ModelVersion2c\n\x08Rollouts\x12W\n\x10GenerateRollouts\x12#.pelican.v1.GenerateRolloutsRequest\x1a\x1c.pelican.v1.RolloutCandidate0\x01\x62\x06proto3')
+DESCRIPTOR = _descriptor_pool.Default().AddSerializedFile(b'\n\x19pelican/v1/rollouts.proto\x12\npelican.v1\x1a\x17pelican/v1/common.proto\"\x92\x02\n\x17GenerateRolloutsRequest\x12(\n\rinitial_frame\x18\x01 \x01(\x0b\x32\x11.pelican.v1.Image\x12\x13\n\x0binstruction\x18\x02 \x01(\t\x12\r\n\x05robot\x18\x03 \x01(\t\x12\"\n\x06\x63\x61mera\x18\x04 \x01(\x0b\x32\x12.pelican.v1.Camera\x12\x30\n\ncandidates\x18\x05 \x03(\x0b\x32\x1c.pelican.v1.ActionTrajectory\x12\x0c\n\x04seed\x18\x06 \x01(\x04\x12-\n\x0c\x66rame_format\x18\x07 \x01(\x0e\x32\x17.pelican.v1.ImageFormat\x12\x16\n\x0esampling_steps\x18\x08 \x01(\r\"\xa3\x01\n\x10RolloutCandidate\x12\x17\n\x0f\x63\x61ndidate_index\x18\x01 \x01(\r\x12!\n\x06\x66rames\x18\x02 \x03(\x0b\x32\x11.pelican.v1.Image\x12)\n\x07timings\x18\x03 \x01(\x0b\x32\x18.pelican.v1.StageTimings\x12(\n\x06models\x18\x04 \x03(\x0b\x32\x18.pelican.v1.ModelVersion2c\n\x08Rollouts\x12W\n\x10GenerateRollouts\x12#.pelican.v1.GenerateRolloutsRequest\x1a\x1c.pelican.v1.RolloutCandidate0\x01\x62\x06proto3')
 
 _globals = globals()
 _builder.BuildMessageAndEnumDescriptors(DESCRIPTOR, _globals)
@@ -33,9 +33,9 @@ _builder.BuildTopDescriptorsAndMessages(DESCRIPTOR, 'pelican_client.v1.rollouts_
 if not _descriptor._USE_C_DESCRIPTORS:
   DESCRIPTOR._loaded_options = None
   _globals['_GENERATEROLLOUTSREQUEST']._serialized_start=67
-  _globals['_GENERATEROLLOUTSREQUEST']._serialized_end=335
-  _globals['_ROLLOUTCANDIDATE']._serialized_start=338
-  _globals['_ROLLOUTCANDIDATE']._serialized_end=501
-  _globals['_ROLLOUTS']._serialized_start=503
-  _globals['_ROLLOUTS']._serialized_end=602
+  _globals['_GENERATEROLLOUTSREQUEST']._serialized_end=341
+  _globals['_ROLLOUTCANDIDATE']._serialized_start=344
+  _globals['_ROLLOUTCANDIDATE']._serialized_end=507
+  _globals['_ROLLOUTS']._serialized_start=509
+  _globals['_ROLLOUTS']._serialized_end=608
 # @@protoc_insertion_point(module_scope)

@@ -8,14 +8,14 @@ from typing import ClassVar as _ClassVar, Optional as _Optional, Union as _Union
 DESCRIPTOR: _descriptor.FileDescriptor
 
 class GenerateRolloutsRequest(_message.Message):
-    __slots__ = ("initial_frame", "instruction", "robot", "camera", "candidates", "seed", "format", "sampling_steps")
+    __slots__ = ("initial_frame", "instruction", "robot", "camera", "candidates", "seed", "frame_format", "sampling_steps")
     INITIAL_FRAME_FIELD_NUMBER: _ClassVar[int]
     INSTRUCTION_FIELD_NUMBER: _ClassVar[int]
     ROBOT_FIELD_NUMBER: _ClassVar[int]
     CAMERA_FIELD_NUMBER: _ClassVar[int]
     CANDIDATES_FIELD_NUMBER: _ClassVar[int]
     SEED_FIELD_NUMBER: _ClassVar[int]
-    FORMAT_FIELD_NUMBER: _ClassVar[int]
+    FRAME_FORMAT_FIELD_NUMBER: _ClassVar[int]
     SAMPLING_STEPS_FIELD_NUMBER: _ClassVar[int]
     initial_frame: _common_pb2.Image
     instruction: str
@@ -23,9 +23,9 @@ class GenerateRolloutsRequest(_message.Message):
     camera: _common_pb2.Camera
     candidates: _containers.RepeatedCompositeFieldContainer[_common_pb2.ActionTrajectory]
     seed: int
-    format: _common_pb2.ImageFormat
+    frame_format: _common_pb2.ImageFormat
     sampling_steps: int
-    def __init__(self, initial_frame: _Optional[_Union[_common_pb2.Image, _Mapping]] = ..., instruction: _Optional[str] = ..., robot: _Optional[str] = ..., camera: _Optional[_Union[_common_pb2.Camera, _Mapping]] = ..., candidates: _Optional[_Iterable[_Union[_common_pb2.ActionTrajectory, _Mapping]]] = ..., seed: _Optional[int] = ..., format: _Optional[_Union[_common_pb2.ImageFormat, str]] = ..., sampling_steps: _Optional[int] = ...) -> None: ...
+    def __init__(self, initial_frame: _Optional[_Union[_common_pb2.Image, _Mapping]] = ..., instruction: _Optional[str] = ..., robot: _Optional[str] = ..., camera: _Optional[_Union[_common_pb2.Camera, _Mapping]] = ..., candidates: _Optional[_Iterable[_Union[_common_pb2.ActionTrajectory, _Mapping]]] = ..., seed: _Optional[int] = ..., frame_format: _Optional[_Union[_common_pb2.ImageFormat, str]] = ..., sampling_steps: _Optional[int] = ...) -> None: ...
 
 class RolloutCandidate(_message.Message):
     __slots__ = ("candidate_index", "frames", "timings", "models")

@@ -25,7 +25,7 @@ _sym_db = _symbol_database.Default()
 from pelican_client.v1 import common_pb2 as pelican_dot_v1_dot_common__pb2
 
 
-DESCRIPTOR = _descriptor_pool.Default().AddSerializedFile(b'\n\x1apelican/v1/selection.proto\x12\npelican.v1\x1a\x17pelican/v1/common.proto\"\xa9\x03\n\x13SelectActionRequest\x12&\n\x0bobservation\x18\x01 \x01(\x0b\x32\x11.pelican.v1.Image\x12\x13\n\x0binstruction\x18\x02 \x01(\t\x12(\n\tchecklist\x18\x03 \x01(\x0b\x32\x15.pelican.v1.Checklist\x12\r\n\x05robot\x18\x04 \x01(\t\x12\"\n\x06\x63\x61mera\x18\x05 \x01(\x0b\x32\x12.pelican.v1.Camera\x12\x30\n\ncandidates\x18\x06 \x03(\x0b\x32\x1c.pelican.v1.ActionTrajectory\x12\x13\n\x06lambda\x18\x07 \x01(\x01H\x00\x88\x01\x01\x12\'\n\x04rule\x18\x08 \x01(\x0b\x32\x19.pelican.v1.SelectionRule\x12\x11\n\tbudget_ms\x18\t \x01(\r\x12\x16\n\x0einterpolate_to\x18\n \x01(\r\x12\x0c\n\x04seed\x18\x0b \x01(\x04\x12\x15\n\rreturn_frames\x18\x0c \x01(\x08\x12-\n\x0c\x66rame_format\x18\r \x01(\x0e\x32\x17.pelican.v1.ImageFormatB\t\n\x07_lambda\"\x88\x01\n\rSelectionRule\x12$\n\x06\x61rgmax\x18\x01 \x01(\x0b\x32\x12.pelican.v1.ArgmaxH\x00\x12&\n\x07softmax\x18\x02 \x01(\x0b\x32\x13.pelican.v1.SoftmaxH\x00\x12!\n\x05top_k\x18\x03 \x01(\x0b\x32\x10.pelican.v1.TopKH\x00\x42\x06\n\x04rule\"\x08\n\x06\x41rgmax\"\x1e\n\x07Softmax\x12\x13\n\x0btemperature\x18\x01 \x01(\x01\"\x11\n\x04TopK\x12\t\n\x01k\x18\x01 \x01(\r\"\xe3\x01\n\x14SelectActionResponse\x12\x14\n\x0c\x63hosen_index\x18\x01 \x01(\r\x12/\n\ncandidates\x18\x02 \x03(\x0b\x32\x1b.pelican.v1.CandidateResult\x12\x1b\n\x13\x66inished_candidates\x18\x03 \x01(\r\x12)\n\x07timings\x18\x04 \x01(\x0b\x32\x18.pelican.v1.StageTimings\x12\x12\n\nfrom_cache\x18\x05 \x01(\x08\x12(\n\x06models\x18\x06 \x03(\x0b\x32\x18.pelican.v1.ModelVersion\"\x83\x01\n\x0f\x43\x61ndidateResult\x12\r\n\x05index\x18\x01 \x01(\r\x12\x10\n\x08\x66inished\x18\x02 \x01(\x08\x12\"\n\x06scores\x18\x03 \x01(\x0b\x32\x12.pelican.v1.Scores\x12+\n\x10predicted_frames\x18\x04 \x03(\x0b\x32\x11.pelican.v1.Image2^\n\tSelection\x12Q\n\x0cSelectAction\x12\x1f.pelican.v1.SelectActionRequest\x1a .pelican.v1.SelectActionResponseb\x06proto3')
+DESCRIPTOR = _descriptor_pool.Default().AddSerializedFile(b'\n\x1apelican/v1/selection.proto\x12\npelican.v1\x1a\x17pelican/v1/common.proto\"\xab\x03\n\x13SelectActionRequest\x12(\n\rinitial_frame\x18\x01 \x01(\x0b\x32\x11.pelican.v1.Image\x12\x13\n\x0binstruction\x18\x02 \x01(\t\x12(\n\tchecklist\x18\x03 \x01(\x0b\x32\x15.pelican.v1.Checklist\x12\r\n\x05robot\x18\x04 \x01(\t\x12\"\n\x06\x63\x61mera\x18\x05 \x01(\x0b\x32\x12.pelican.v1.Camera\x12\x30\n\ncandidates\x18\x06 \x03(\x0b\x32\x1c.pelican.v1.ActionTrajectory\x12\x13\n\x06lambda\x18\x07 \x01(\x01H\x00\x88\x01\x01\x12\'\n\x04rule\x18\x08 \x01(\x0b\x32\x19.pelican.v1.SelectionRule\x12\x11\n\tbudget_ms\x18\t \x01(\r\x12\x16\n\x0einterpolate_to\x18\n \x01(\r\x12\x0c\n\x04seed\x18\x0b \x01(\x04\x12\x15\n\rreturn_frames\x18\x0c \x01(\x08\x12-\n\x0c\x66rame_format\x18\r \x01(\x0e\x32\x17.pelican.v1.ImageFormatB\t\n\x07_lambda\"\x88\x01\n\rSelectionRule\x12$\n\x06\x61rgmax\x18\x01 \x01(\x0b\x32\x12.pelican.v1.ArgmaxH\x00\x12&\n\x07softmax\x18\x02 \x01(\x0b\x32\x13.pelican.v1.SoftmaxH\x00\x12!\n\x05top_k\x18\x03 \x01(\x0b\x32\x10.pelican.v1.TopKH\x00\x42\x06\n\x04rule\"\x08\n\x06\x41rgmax\"\x1e\n\x07Softmax\x12\x13\n\x0btemperature\x18\x01 \x01(\x01\"\x11\n\x04TopK\x12\t\n\x01k\x18\x01 \x01(\r\"\xe3\x01\n\x14SelectActionResponse\x12\x14\n\x0c\x63hosen_index\x18\x01 \x01(\r\x12/\n\ncandidates\x18\x02 \x03(\x0b\x32\x1b.pelican.v1.CandidateResult\x12\x1b\n\x13\x66inished_candidates\x18\x03 \x01(\r\x12)\n\x07timings\x18\x04 \x01(\x0b\x32\x18.pelican.v1.StageTimings\x12\x12\n\nfrom_cache\x18\x05 \x01(\x08\x12(\n\x06models\x18\x06 \x03(\x0b\x32\x18.pelican.v1.ModelVersion\"\x83\x01\n\x0f\x43\x61ndidateResult\x12\r\n\x05index\x18\x01 \x01(\r\x12\x10\n\x08\x66inished\x18\x02 \x01(\x08\x12\"\n\x06scores\x18\x03 \x01(\x0b\x32\x12.pelican.v1.Scores\x12+\n\x10predicted_frames\x18\x04 \x03(\x0b\x32\x11.pelican.v1.Image2^\n\tSelection\x12Q\n\x0cSelectAction\x12\x1f.pelican.v1.SelectActionRequest\x1a .pelican.v1.SelectActionResponseb\x06proto3')
 
 _globals = globals()
 _builder.BuildMessageAndEnumDescriptors(DESCRIPTOR, _globals)
@@ -33,19 +33,19 @@ _builder.BuildTopDescriptorsAndMessages(DESCRIPTOR, 'pelican_client.v1.selection
 if not _descriptor._USE_C_DESCRIPTORS:
   DESCRIPTOR._loaded_options = None
   _globals['_SELECTACTIONREQUEST']._serialized_start=68
-  _globals['_SELECTACTIONREQUEST']._serialized_end=493
-  _globals['_SELECTIONRULE']._serialized_start=496
-  _globals['_SELECTIONRULE']._serialized_end=632
-  _globals['_ARGMAX']._serialized_start=634
-  _globals['_ARGMAX']._serialized_end=642
-  _globals['_SOFTMAX']._serialized_start=644
-  _globals['_SOFTMAX']._serialized_end=674
-  _globals['_TOPK']._serialized_start=676
-  _globals['_TOPK']._serialized_end=693
-  _globals['_SELECTACTIONRESPONSE']._serialized_start=696
-  _globals['_SELECTACTIONRESPONSE']._serialized_end=923
-  _globals['_CANDIDATERESULT']._serialized_start=926
-  _globals['_CANDIDATERESULT']._serialized_end=1057
-  _globals['_SELECTION']._serialized_start=1059
-  _globals['_SELECTION']._serialized_end=1153
+  _globals['_SELECTACTIONREQUEST']._serialized_end=495
+  _globals['_SELECTIONRULE']._serialized_start=498
+  _globals['_SELECTIONRULE']._serialized_end=634
+  _globals['_ARGMAX']._serialized_start=636
+  _globals['_ARGMAX']._serialized_end=644
+  _globals['_SOFTMAX']._serialized_start=646
+  _globals['_SOFTMAX']._serialized_end=676
+  _globals['_TOPK']._serialized_start=678
+  _globals['_TOPK']._serialized_end=695
+  _globals['_SELECTACTIONRESPONSE']._serialized_start=698
+  _globals['_SELECTACTIONRESPONSE']._serialized_end=925
+  _globals['_CANDIDATERESULT']._serialized_start=928
+  _globals['_CANDIDATERESULT']._serialized_end=1059
+  _globals['_SELECTION']._serialized_start=1061
+  _globals['_SELECTION']._serialized_end=1155
 # @@protoc_insertion_point(module_scope)

@@ -8,8 +8,8 @@ from typing import ClassVar as _ClassVar, Optional as _Optional, Union as _Union
 DESCRIPTOR: _descriptor.FileDescriptor
 
 class SelectActionRequest(_message.Message):
-    __slots__ = ("observation", "instruction", "checklist", "robot", "camera", "candidates", "rule", "budget_ms", "interpolate_to", "seed", "return_frames", "frame_format")
-    OBSERVATION_FIELD_NUMBER: _ClassVar[int]
+    __slots__ = ("initial_frame", "instruction", "checklist", "robot", "camera", "candidates", "rule", "budget_ms", "interpolate_to", "seed", "return_frames", "frame_format")
+    INITIAL_FRAME_FIELD_NUMBER: _ClassVar[int]
     INSTRUCTION_FIELD_NUMBER: _ClassVar[int]
     CHECKLIST_FIELD_NUMBER: _ClassVar[int]
     ROBOT_FIELD_NUMBER: _ClassVar[int]
@@ -22,7 +22,7 @@ class SelectActionRequest(_message.Message):
     SEED_FIELD_NUMBER: _ClassVar[int]
     RETURN_FRAMES_FIELD_NUMBER: _ClassVar[int]
     FRAME_FORMAT_FIELD_NUMBER: _ClassVar[int]
-    observation: _common_pb2.Image
+    initial_frame: _common_pb2.Image
     instruction: str
     checklist: _common_pb2.Checklist
     robot: str
@@ -34,7 +34,7 @@ class SelectActionRequest(_message.Message):
     seed: int
     return_frames: bool
     frame_format: _common_pb2.ImageFormat
-    def __init__(self, observation: _Optional[_Union[_common_pb2.Image, _Mapping]] = ..., instruction: _Optional[str] = ..., checklist: _Optional[_Union[_common_pb2.Checklist, _Mapping]] = ..., robot: _Optional[str] = ..., camera: _Optional[_Union[_common_pb2.Camera, _Mapping]] = ..., candidates: _Optional[_Iterable[_Union[_common_pb2.ActionTrajectory, _Mapping]]] = ..., rule: _Optional[_Union[SelectionRule, _Mapping]] = ..., budget_ms: _Optional[int] = ..., interpolate_to: _Optional[int] = ..., seed: _Optional[int] = ..., return_frames: _Optional[bool] = ..., frame_format: _Optional[_Union[_common_pb2.ImageFormat, str]] = ..., **kwargs) -> None: ...
+    def __init__(self, initial_frame: _Optional[_Union[_common_pb2.Image, _Mapping]] = ..., instruction: _Optional[str] = ..., checklist: _Optional[_Union[_common_pb2.Checklist, _Mapping]] = ..., robot: _Optional[str] = ..., camera: _Optional[_Union[_common_pb2.Camera, _Mapping]] = ..., candidates: _Optional[_Iterable[_Union[_common_pb2.ActionTrajectory, _Mapping]]] = ..., rule: _Optional[_Union[SelectionRule, _Mapping]] = ..., budget_ms: _Optional[int] = ..., interpolate_to: _Optional[int] = ..., seed: _Optional[int] = ..., return_frames: _Optional[bool] = ..., frame_format: _Optional[_Union[_common_pb2.ImageFormat, str]] = ..., **kwargs) -> None: ...
 
 class SelectionRule(_message.Message):
     __slots__ = ("argmax", "softmax", "top_k")

@@ -198,7 +198,7 @@ pub async fn imagine(
             camera: Some(wire::camera(world.camera_name())),
             candidates: candidates.iter().map(|c| wire::trajectory(c)).collect(),
             seed,
-            format: v1::ImageFormat::RawRgb8 as i32,
+            frame_format: v1::ImageFormat::RawRgb8 as i32,
             sampling_steps: 0,
         })
         .await

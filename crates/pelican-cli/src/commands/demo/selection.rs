@@ -58,7 +58,7 @@ async fn select(
     let reply = clients
         .selection
         .select_action(v1::SelectActionRequest {
-            observation: Some(wire::image(frame)),
+            initial_frame: Some(wire::image(frame)),
             instruction: world.instruction().to_string(),
             checklist: Some(wire::checklist(world.checklist())),
             robot: world.robot_name().to_string(),
