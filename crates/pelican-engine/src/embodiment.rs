@@ -77,11 +77,10 @@ fn invalid(field: &FieldPath, error: EmbodimentError) -> EngineError {
 /// A trajectory error in the API's terms: which robot, and for a value outside its limit the
 /// request option that clamps instead of refusing.
 fn invalid_rows(field: &FieldPath, robot: &Robot, error: EmbodimentError) -> EngineError {
-    let hint = match error {
-        EmbodimentError::OutOfLimits { .. } => {
-            "; set `clamp_to_limits` on the trajectory to clamp such values instead"
-        }
-        _ => "",
+    let hint = if matches!(error, EmbodimentError::OutOfLimits { .. }) {
+        "; set `clamp_to_limits` on the trajectory to clamp such values instead"
+    } else {
+        ""
     };
     EngineError::Invalid(field.error(format!("robot `{}`: {error}{hint}", robot.name())))
 }
