@@ -1,7 +1,7 @@
 //! A real world-model backbone held at a gate the test opens, so tests of shutdown, anytime
 //! budgets and cancellation know what is in flight without watching a clock.
 
-use std::sync::atomic::Ordering;
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::mpsc::{Receiver, Sender, channel};
 use std::sync::{Arc, Mutex};
 
@@ -9,8 +9,9 @@ use pelican_engine::EngineError;
 use pelican_engine::model_version::ModelVersion;
 use pelican_engine::world_model::{FinishedCandidate, ModelLimits, RolloutJob, WorldModelBackbone};
 
-/// Wraps a loaded backbone: the first `pass` finished candidates of a job go out at once; the
-/// next waits until the test opens the gate (or drops [`GateControl`]), then the rest follow.
+/// Wraps a loaded backbone: with `pass` 0 a job waits at the gate before it starts; otherwise
+/// its first `pass` finished candidates go out at once and the next waits until the test opens
+/// the gate (or drops [`GateControl`]), then the rest follow.
 pub struct GatedBackbone {
     inner: Box<dyn WorldModelBackbone>,
     pass: usize,
@@ -92,17 +93,34 @@ impl WorldModelBackbone for GatedBackbone {
         emit: &mut dyn FnMut(FinishedCandidate) -> Result<(), EngineError>,
     ) -> Result<(), EngineError> {
         let _ = self.entered.send(());
+        // The inner backbone sees the caller's cancellation only once the gate has opened, so
+        // it always reaches the gate, however slow the machine (a cancel seen earlier would
+        // stop it before the held candidate and leave the test waiting).
+        let inner_cancel = Arc::new(AtomicBool::new(false));
+        let inner_job = RolloutJob {
+            request: job.request.clone(),
+            task: job.task,
+            deadline: job.deadline,
+            cancel: inner_cancel.clone(),
+            submitted: job.submitted,
+        };
+        let hold = || {
+            let _ = self.release.lock().expect("gate lock").recv();
+            let cancelled = job.cancel.load(Ordering::SeqCst);
+            let _ = self.cancelled_at_release.send(cancelled);
+            inner_cancel.store(cancelled, Ordering::SeqCst);
+        };
+        if self.pass == 0 {
+            hold();
+        }
         let mut emitted = 0;
         let mut gated = |candidate: FinishedCandidate| {
-            if emitted == self.pass {
-                let _ = self.release.lock().expect("gate lock").recv();
-                let _ = self
-                    .cancelled_at_release
-                    .send(job.cancel.load(Ordering::SeqCst));
+            if emitted == self.pass && self.pass > 0 {
+                hold();
             }
             emitted += 1;
             emit(candidate)
         };
-        self.inner.run(job, &mut gated)
+        self.inner.run(&inner_job, &mut gated)
     }
 }
