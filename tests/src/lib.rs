@@ -49,6 +49,22 @@ impl TestServer {
         }
     }
 
+    /// Starts a server with default config serving Rollouts on `world_model` and `embodiments`.
+    pub async fn start_rollouts(
+        world_model: pelican_engine::world_model::WorldModelHandle,
+        embodiments: pelican_engine::embodiment::Embodiments,
+    ) -> Self {
+        Self::start_with(
+            ServerConfig::default(),
+            Backends {
+                world_model: Some(world_model),
+                embodiments: Some(embodiments),
+                ..Backends::default()
+            },
+        )
+        .await
+    }
+
     /// A channel to the server, connected lazily.
     pub async fn channel(&self) -> Channel {
         Channel::from_shared(format!("http://{}", self.addr))

@@ -16,7 +16,6 @@ use pelican_engine::world_model::{WorldModelHandle, WorldModelQueueConfig, load_
 use pelican_proto::v1;
 use pelican_proto::v1::rollouts_client::RolloutsClient;
 use pelican_server::services::rollouts::rollouts_request;
-use pelican_server::{Backends, ServerConfig};
 use pelican_tests::TestServer;
 use pelican_tests::fixtures::{
     ROWS, SIZE, TASKS, initial_frame, panda_trajectory, small_camera, write_tiny_world_model,
@@ -107,15 +106,7 @@ async fn requests_are_admitted_against_the_memory_budget_from_their_shapes() {
         },
     )
     .unwrap();
-    let server = TestServer::start_with(
-        ServerConfig::default(),
-        Backends {
-            world_model: Some(handle),
-            embodiments: Some(emb.clone()),
-            ..Backends::default()
-        },
-    )
-    .await;
+    let server = TestServer::start_rollouts(handle, emb.clone()).await;
     let mut client = RolloutsClient::new(server.channel().await);
 
     // What can never fit is refused before any work, naming the fields and the budget.

@@ -97,15 +97,7 @@ async fn generate_rollouts_streams_every_candidate() {
     let emb = Embodiments::load(&bundled_robots_dir()).unwrap();
     let handle = WorldModelHandle::load(checkpoint.path(), &WorldModelQueueConfig::default())
         .expect("load the tiny checkpoint");
-    let server = TestServer::start_with(
-        ServerConfig::default(),
-        Backends {
-            world_model: Some(handle),
-            embodiments: Some(emb.clone()),
-            ..Backends::default()
-        },
-    )
-    .await;
+    let server = TestServer::start_rollouts(handle, emb.clone()).await;
     let channel = server.channel().await;
     let health = rollouts_health(&channel).await;
     assert_eq!(health, ServingStatus::Serving as i32);

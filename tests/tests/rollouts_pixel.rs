@@ -10,7 +10,6 @@ use pelican_engine::embodiment::Embodiments;
 use pelican_engine::world_model::{WorldModelHandle, WorldModelQueueConfig, load_backbone};
 use pelican_proto::v1;
 use pelican_proto::v1::rollouts_client::RolloutsClient;
-use pelican_server::{Backends, ServerConfig};
 use pelican_tests::TestServer;
 use pelican_tests::fixtures::{
     SIZE, TASKS, initial_frame, panda_trajectory, small_camera, write_tiny_pixel_world_model,
@@ -65,15 +64,7 @@ async fn the_pixel_backbone_streams_rollouts_steered_by_the_actions() {
     let emb = Embodiments::load(&bundled_robots_dir()).unwrap();
     let handle = WorldModelHandle::load(checkpoint.path(), &WorldModelQueueConfig::default())
         .expect("load the tiny pixel checkpoint");
-    let server = TestServer::start_with(
-        ServerConfig::default(),
-        Backends {
-            world_model: Some(handle),
-            embodiments: Some(emb.clone()),
-            ..Backends::default()
-        },
-    )
-    .await;
+    let server = TestServer::start_rollouts(handle, emb.clone()).await;
     let mut client = RolloutsClient::new(server.channel().await);
 
     // Any row count from 2 works (one frame per step); frame 0 is the initial frame itself.
@@ -130,15 +121,7 @@ async fn shutdown_drains_calls_in_flight() {
     let (backbone, gate) = GatedBackbone::new(inner.unwrap(), 0);
     let gate = std::sync::Arc::new(gate);
     let handle = WorldModelHandle::start(Box::new(backbone), &queue).unwrap();
-    let mut server = TestServer::start_with(
-        ServerConfig::default(),
-        Backends {
-            world_model: Some(handle),
-            embodiments: Some(emb.clone()),
-            ..Backends::default()
-        },
-    )
-    .await;
+    let mut server = TestServer::start_rollouts(handle, emb.clone()).await;
     let mut client = RolloutsClient::new(server.channel().await);
     let call = tokio::spawn(async move { generate(&mut client, request(&emb, 3, 4)).await });
 

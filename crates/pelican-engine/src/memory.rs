@@ -54,9 +54,11 @@ impl Drop for MemoryPermit {
 }
 
 impl MemoryBudget {
-    /// A budget of `bytes` (rounded down to whole KiB, at least one KiB).
+    /// A budget of `bytes` (rounded down to whole KiB, at least one KiB, at most 4 TiB).
     pub fn new(bytes: u64) -> Self {
-        let units = (bytes / UNIT).clamp(1, Semaphore::MAX_PERMITS as u64);
+        // A request acquires at most u32::MAX units at once, so the budget is capped there
+        // (4 TiB), and no cost is ever truncated on the way in.
+        let units = (bytes / UNIT).clamp(1, u64::from(u32::MAX));
         metrics::gauge!("pelican_memory_budget_bytes").set((units * UNIT) as f64);
         Self {
             units: Arc::new(Semaphore::new(units as usize)),
@@ -104,7 +106,7 @@ impl MemoryBudget {
         let permit = self
             .units
             .clone()
-            .try_acquire_many_owned(units as u32)
+            .try_acquire_many_owned(u32::try_from(units).unwrap_or(u32::MAX))
             .map_err(|_| EngineError::MemoryExhausted {
                 needed: human(cost.bytes),
                 in_use: human(self.in_use()),

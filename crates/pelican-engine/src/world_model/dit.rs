@@ -181,11 +181,6 @@ impl WorldModelBackbone for DitBackbone {
         emit: &mut dyn FnMut(FinishedCandidate) -> Result<(), EngineError>,
     ) -> Result<(), EngineError> {
         let queued = job.submitted.elapsed();
-        if job.deadline.is_some_and(|d| Instant::now() >= d) {
-            return Err(EngineError::DeadlineExceeded {
-                stage: "world-model queue".into(),
-            });
-        }
         let request = &job.request;
         let started = Instant::now();
         let videos = request

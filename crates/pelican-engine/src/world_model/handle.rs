@@ -86,6 +86,12 @@ impl BatchBackend for BackboneBackend {
                 if stop() {
                     work.job.cancel.store(true, Ordering::Relaxed);
                 }
+                // Every backbone starts only work whose deadline has not passed in the queue.
+                if work.job.deadline.is_some_and(|d| Instant::now() >= d) {
+                    return Err(EngineError::DeadlineExceeded {
+                        stage: "world-model queue".into(),
+                    });
+                }
                 self.0.run(&work.job, &mut |candidate| {
                     work.out.blocking_send(Ok(candidate)).map_err(|_| {
                         work.job.cancel.store(true, Ordering::Relaxed);

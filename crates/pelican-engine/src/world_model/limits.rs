@@ -140,19 +140,39 @@ mod tests {
         .unwrap()
     }
 
-    #[test]
-    fn row_counts_follow_the_temporal_factor() {
-        let limits = ModelLimits {
+    /// A DiT-like model: temporal factor 4, any frame size divisible by `spatial_factor`.
+    fn latent_limits(spatial_factor: usize) -> ModelLimits {
+        ModelLimits {
             tasks: vec!["pick".into()],
             temporal_factor: 4,
-            spatial_factor: 8,
+            spatial_factor,
             frame_size: None,
             memory: MemoryModel {
                 bytes_per_pixel: 100,
                 bytes_per_token_pair: 10,
                 pixels_per_token: 256,
             },
-        };
+        }
+    }
+
+    /// A pixel-space model: one frame per step, 64x64 frames only.
+    fn pixel_limits() -> ModelLimits {
+        ModelLimits {
+            tasks: vec!["pick".into()],
+            temporal_factor: 1,
+            spatial_factor: 1,
+            frame_size: Some(64),
+            memory: MemoryModel {
+                bytes_per_pixel: 40,
+                bytes_per_token_pair: 0,
+                pixels_per_token: 1,
+            },
+        }
+    }
+
+    #[test]
+    fn row_counts_follow_the_temporal_factor() {
+        let limits = latent_limits(8);
         let emb = Embodiments::load(&pelican_embodiment::registry::bundled_robots_dir()).unwrap();
         assert_eq!(limits.check(&request(&emb, 64, 5, "pick")).unwrap(), 0);
         assert_eq!(limits.check(&request(&emb, 64, 9, "pick")).unwrap(), 0);
@@ -166,17 +186,7 @@ mod tests {
 
     #[test]
     fn a_fixed_frame_size_is_enforced_and_any_row_count_from_two_passes() {
-        let limits = ModelLimits {
-            tasks: vec!["pick".into()],
-            temporal_factor: 1,
-            spatial_factor: 1,
-            frame_size: Some(64),
-            memory: MemoryModel {
-                bytes_per_pixel: 40,
-                bytes_per_token_pair: 0,
-                pixels_per_token: 1,
-            },
-        };
+        let limits = pixel_limits();
         let emb = Embodiments::load(&pelican_embodiment::registry::bundled_robots_dir()).unwrap();
         for rows in [2, 3, 17] {
             assert_eq!(
@@ -192,17 +202,7 @@ mod tests {
 
     #[test]
     fn memory_grows_with_candidates_frames_and_pixels_and_attention_quadratically() {
-        let limits = ModelLimits {
-            tasks: vec!["pick".into()],
-            temporal_factor: 4,
-            spatial_factor: 16,
-            frame_size: None,
-            memory: MemoryModel {
-                bytes_per_pixel: 100,
-                bytes_per_token_pair: 10,
-                pixels_per_token: 256,
-            },
-        };
+        let limits = latent_limits(16);
         let emb = Embodiments::load(&pelican_embodiment::registry::bundled_robots_dir()).unwrap();
         let cost = limits.memory_cost(&request(&emb, 64, 5, "pick"));
         // 64x64 pixels; one candidate of 5 frames; 16 tokens per frame, 80 per clip.

@@ -116,11 +116,6 @@ impl WorldModelBackbone for PixelBackbone {
         emit: &mut dyn FnMut(FinishedCandidate) -> Result<(), EngineError>,
     ) -> Result<(), EngineError> {
         let queued = job.submitted.elapsed();
-        if job.deadline.is_some_and(|d| Instant::now() >= d) {
-            return Err(EngineError::DeadlineExceeded {
-                stage: "world-model queue".into(),
-            });
-        }
         let request = &job.request;
         let started = Instant::now();
         let mut videos: Vec<Vec<u8>> = Vec::with_capacity(request.num_candidates());
