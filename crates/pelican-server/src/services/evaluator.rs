@@ -45,7 +45,18 @@ pub fn score_request(request: v1::ScoreRolloutsRequest) -> Result<ValidScoreRoll
     }
     let mut decoded = Vec::with_capacity(videos.len());
     for (i, video) in videos.iter().enumerate() {
-        let v1::Video { frames, fps: _ } = video;
+        let v1::Video { frames, fps } = video;
+        // Informational only (the evaluator samples frames uniformly), but a rate that is
+        // not a rate is a client bug worth naming rather than ignoring.
+        if !(*fps == 0.0 || (fps.is_finite() && *fps > 0.0)) {
+            return Err(root
+                .index(i)
+                .field("fps")
+                .error(format!(
+                    "must be 0 (unknown) or a finite positive rate, got {fps}"
+                ))
+                .into());
+        }
         let path = root.index(i).field("frames");
         let max = pelican_engine::evaluator::MAX_FRAMES;
         if frames.len() > max {
