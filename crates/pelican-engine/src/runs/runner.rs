@@ -1,11 +1,11 @@
 //! Executes a plan's pending items: judges them with bounded concurrency, stores each result in
 //! its own transaction the moment it is known, reports it, and stops on cancellation, at the
 //! deadline, or at the first error (finished results stay stored either way, so the run can be
-//! resumed).
+//! resumed). Refusals for now (a full queue or memory budget) are waited out, not errors.
 
 use std::collections::HashSet;
 use std::sync::Arc;
-use std::time::Instant;
+use std::time::{Duration, Instant};
 
 use futures::StreamExt;
 use futures::stream::FuturesUnordered;
@@ -135,7 +135,17 @@ pub async fn execute<J: ConditionJudge>(
     }
 }
 
-/// Judges one item and measures how long it took.
+/// Times an item is retried after a refusal for now (a full queue or memory budget, e.g.
+/// while interactive SelectAction calls hold the backends) before the run fails with it.
+pub const MAX_TRANSIENT_RETRIES: u32 = 100;
+/// Shortest wait before such a retry, whatever the refusal's hint.
+const MIN_RETRY_WAIT: Duration = Duration::from_millis(20);
+
+/// Judges one item and measures how long it took. A refusal for now (`Overloaded`,
+/// `MemoryExhausted`) is not the item's fault: the item waits the refusal's hint and is tried
+/// again, up to [`MAX_TRANSIENT_RETRIES`] times, so a run sharing the backends with
+/// interactive calls slows down instead of failing. The run's deadline and cancellation still
+/// stop it (dropping this future drops the wait).
 async fn judge_one<'a, J: ConditionJudge>(
     judge: &'a J,
     condition: &'a ValidCondition,
@@ -143,10 +153,24 @@ async fn judge_one<'a, J: ConditionJudge>(
 ) -> (
     &'a ValidCondition,
     Result<JudgedOutcome, EngineError>,
-    std::time::Duration,
+    Duration,
 ) {
     let started = Instant::now();
-    let outcome = judge.judge(condition, deadline).await;
+    let mut retries = 0;
+    let outcome = loop {
+        let outcome = judge.judge(condition, deadline).await;
+        if retries < MAX_TRANSIENT_RETRIES
+            && let Err(
+                EngineError::Overloaded { retry_after_ms, .. }
+                | EngineError::MemoryExhausted { retry_after_ms, .. },
+            ) = &outcome
+        {
+            retries += 1;
+            tokio::time::sleep(Duration::from_millis(*retry_after_ms).max(MIN_RETRY_WAIT)).await;
+            continue;
+        }
+        break outcome;
+    };
     (condition, outcome, started.elapsed())
 }
 

@@ -102,6 +102,8 @@ struct FakeJudge {
     calls: AtomicUsize,
     fail_on: Option<(usize, usize)>,
     delay: Duration,
+    /// Calls (counted from 0) refused for now, as a full memory budget refuses them.
+    refuse_calls: std::ops::Range<usize>,
 }
 
 impl FakeJudge {
@@ -110,6 +112,7 @@ impl FakeJudge {
             calls: AtomicUsize::new(0),
             fail_on: None,
             delay: Duration::ZERO,
+            refuse_calls: 0..0,
         }
     }
 }
@@ -120,7 +123,15 @@ impl ConditionJudge for FakeJudge {
         condition: &ValidCondition,
         _deadline: Option<Instant>,
     ) -> Result<JudgedOutcome, EngineError> {
-        self.calls.fetch_add(1, Ordering::SeqCst);
+        let call = self.calls.fetch_add(1, Ordering::SeqCst);
+        if self.refuse_calls.contains(&call) {
+            return Err(EngineError::MemoryExhausted {
+                needed: "1 MiB".into(),
+                in_use: "6 GiB".into(),
+                budget: "6 GiB".into(),
+                retry_after_ms: 1,
+            });
+        }
         if !self.delay.is_zero() {
             tokio::time::sleep(self.delay).await;
         }
@@ -565,6 +576,47 @@ async fn a_failing_item_stops_the_run_and_keeps_earlier_results() {
     let stored = f.store.results("r1").unwrap();
     assert!(stored.len() >= CONDITIONS, "{} stored", stored.len());
     assert!(!stored.iter().any(|r| r.policy == "p1" && r.condition == 3));
+}
+
+#[tokio::test]
+async fn items_refused_for_now_are_retried_and_the_run_completes() {
+    let f = fixture("", "");
+    create(&f, "busy");
+    let mut judge = FakeJudge::new();
+    // The first five calls find the memory budget taken (by interactive calls, say).
+    judge.refuse_calls = 0..5;
+    run(&f, "busy", &judge, None).await.unwrap();
+    assert_eq!(
+        f.store.result_count("busy").unwrap(),
+        (3 * CONDITIONS) as u64
+    );
+    assert_eq!(judge.calls.load(Ordering::SeqCst), 3 * CONDITIONS + 5);
+    // Same numbers as a run that was never refused.
+    create(&f, "calm");
+    run(&f, "calm", &FakeJudge::new(), None).await.unwrap();
+    let q = |id: &str| -> Vec<(String, u64, f64)> {
+        let mut v: Vec<_> = f
+            .store
+            .results(id)
+            .unwrap()
+            .into_iter()
+            .map(|r| (r.policy, r.condition, r.q))
+            .collect();
+        v.sort_by(|a, b| (&a.0, a.1).cmp(&(&b.0, b.1)));
+        v
+    };
+    assert_eq!(q("busy"), q("calm"));
+}
+
+#[tokio::test]
+async fn an_item_refused_past_the_retry_limit_fails_the_run() {
+    let f = fixture("", "");
+    create(&f, "full");
+    let mut judge = FakeJudge::new();
+    judge.refuse_calls = 0..usize::MAX;
+    let err = run(&f, "full", &judge, None).await.unwrap_err();
+    assert!(matches!(err, EngineError::MemoryExhausted { .. }), "{err}");
+    assert!(judge.calls.load(Ordering::SeqCst) > super::runner::MAX_TRANSIENT_RETRIES as usize);
 }
 
 #[tokio::test]
