@@ -156,6 +156,43 @@ pub enum StatsError {
         /// `.name` of the empty field, or "" when the row itself is empty.
         field: &'static str,
     },
+    /// A pairwise judgement compares an item with itself.
+    #[error("`{argument}[{index}]` compares item {item} with itself")]
+    SelfComparison {
+        /// The list of judgements.
+        argument: &'static str,
+        /// Which judgement.
+        index: usize,
+        /// The item named on both sides.
+        item: usize,
+    },
+    /// A tie was passed to a model without ties (plain Bradley-Terry).
+    #[error(
+        "`{argument}[{index}]` is a tie, which plain Bradley-Terry cannot use; fit Davidson's tie model instead"
+    )]
+    UnexpectedTie {
+        /// The list of judgements.
+        argument: &'static str,
+        /// Which judgement.
+        index: usize,
+    },
+    /// The maximum-likelihood estimate of a pairwise-comparison model does not exist (the
+    /// likelihood keeps growing as some parameter runs to infinity) or is not unique.
+    #[error("`{argument}`: no maximum-likelihood estimate exists: {reason}")]
+    NoMaximumLikelihood {
+        /// The list of judgements.
+        argument: &'static str,
+        /// Which structure of the data rules the estimate out.
+        reason: PairwiseDegeneracy,
+    },
+    /// An iterative fit stopped at its iteration limit before converging.
+    #[error("`{argument}`: the fit did not converge in {iterations} iterations")]
+    NotConverged {
+        /// The data argument.
+        argument: &'static str,
+        /// The iteration limit reached.
+        iterations: usize,
+    },
     /// Two images that are compared pixel by pixel have different shapes.
     #[error(
         "`{argument}` is {actual:?} (width, height, channels) but `{other}` is {expected:?}; they must match"
@@ -170,4 +207,52 @@ pub enum StatsError {
         /// The shape it must have.
         expected: [usize; 3],
     },
+}
+
+/// Why a pairwise-comparison model (Bradley-Terry, Davidson) has no maximum-likelihood
+/// estimate (docs/ARCHITECTURE.md, "Reward, GRPO and Bradley-Terry").
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum PairwiseDegeneracy {
+    /// Some items are never compared, directly or through others, with item 0: their strengths
+    /// relative to item 0 are not determined. `items` lists them.
+    Disconnected {
+        /// The items outside item 0's comparison component.
+        items: Vec<usize>,
+    },
+    /// `items` never lose to an item outside the set, so the likelihood grows without bound as
+    /// their strengths rise above the others' (Zermelo / Ford's condition; in Davidson's model
+    /// their ties with the others can also be absorbed by a growing tie parameter).
+    Unbeaten {
+        /// The unbeaten set.
+        items: Vec<usize>,
+    },
+    /// Davidson's model without a single tie: the tie parameter's estimate is 0 (a boundary).
+    NoTies,
+    /// Davidson's model with ties only: the tie parameter's estimate is infinite.
+    NoDecisiveOutcome,
+}
+
+impl fmt::Display for PairwiseDegeneracy {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            PairwiseDegeneracy::Disconnected { items } => write!(
+                f,
+                "items {items:?} are never compared, directly or through other items, with item 0"
+            ),
+            PairwiseDegeneracy::Unbeaten { items } => write!(
+                f,
+                "items {items:?} never lose to an item outside that set, so their strengths would be infinite"
+            ),
+            PairwiseDegeneracy::NoTies => write!(
+                f,
+                "there is no tie, so Davidson's tie parameter would be 0; fit plain Bradley-Terry"
+            ),
+            PairwiseDegeneracy::NoDecisiveOutcome => {
+                write!(
+                    f,
+                    "every judgement is a tie, so Davidson's tie parameter would be infinite"
+                )
+            }
+        }
+    }
 }

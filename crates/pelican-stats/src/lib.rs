@@ -1,9 +1,10 @@
 //! Statistics behind Pelican-Sim's evaluation reports (report Sec. 4.5-4.7, docs/ARCHITECTURE.md
-//! "Ranking metrics" and "Selection metrics").
+//! "Ranking metrics" and "Selection metrics") and the reward arithmetic of policy improvement
+//! (report Sec. 4.8; docs/ARCHITECTURE.md "Reward, GRPO and Bradley-Terry").
 //!
 //! Every statistic is checked against an independent reference (scipy, scikit-learn,
-//! statsmodels, scikit-image, a Python port of SimplerEnv's MMRV) through committed fixtures
-//! written by `tools/fixtures/stats/gen_stats_fixtures.py`.
+//! statsmodels, scikit-image, a Python port of SimplerEnv's MMRV, choix) through committed
+//! fixtures written by `tools/fixtures/stats/gen_stats_fixtures.py` and `gen_bt_fixtures.py`.
 //!
 //! Undefined results (constant input, one class only) are `None`, never 0 or NaN. Invalid
 //! input (length mismatch, NaN/Inf, a rate outside [0, 1], fewer than 2 policies) is a
@@ -23,6 +24,9 @@
 //! * [`mod@calibration`] — accuracy, balanced accuracy, F1, AUROC, ECE, best threshold.
 //! * [`selection`] — Best-of-N selection metrics.
 //! * [`image_quality`] — PSNR and SSIM as scikit-image computes them.
+//! * [`pairwise`] — Bradley-Terry and Davidson-tie rankings from pairwise judgements
+//!   (maximum likelihood, Hessian standard errors under sum(theta) = 0, existence checks),
+//!   and judgements from two policies' evaluator scores q by a margin (issue 18).
 
 pub mod bootstrap;
 pub mod calibration;
@@ -32,6 +36,7 @@ pub mod image_quality;
 pub mod intervals;
 pub mod kendall;
 pub mod mmrv;
+pub mod pairwise;
 pub mod ranking;
 mod ranks;
 pub mod selection;
@@ -43,10 +48,14 @@ pub use bootstrap::{
 };
 pub use calibration::{CalibrationReport, ReliabilityBin, calibration, reliability_bins};
 pub use correlation::{Correlation, pearson, spearman};
-pub use error::{Position, StatsError};
+pub use error::{PairwiseDegeneracy, Position, StatsError};
 pub use image_quality::{ImageRef, psnr, psnr_rgb8, ssim, ssim_rgb8};
 pub use intervals::{Interval, wilson_interval};
 pub use kendall::kendall_tau_b;
 pub use mmrv::{mae_pp, mmrv};
+pub use pairwise::{
+    DEFAULT_TIE_MARGIN, Judgement, Outcome, PairwiseFit, PairwiseModel, RankedItem, bradley_terry,
+    davidson, fit_pairwise, judge, judge_policies, judgements_from_scores,
+};
 pub use ranking::{RankingMetrics, ranking_metrics};
 pub use selection::{SelectionMetrics, SelectionTrial, selection_metrics};
