@@ -5,8 +5,9 @@
 //! weights). Checked: the DiT forward (bidirectional with action FiLM and action-video Context
 //! Blocks, and under the teacher-forcing block-causal mask), the 4-step causal student rollout
 //! through the KV cache (with and without a rolling window), the gradients of one
-//! flow-matching step (report Sec. 3.1, 3.3, 3.4), the patch tokenizer (encode, decode, fit)
-//! and the pixel_unet backbone (one step and a batched u8 rollout).
+//! flow-matching step (report Sec. 3.1, 3.3, 3.4), the same for the dense variant with
+//! external text embeddings, the patch tokenizer (encode, decode, fit) and the pixel_unet
+//! backbone (one step, its gradients and a batched u8 rollout).
 //!
 //! Metric: maximum absolute error, every value here being O(1); a gradient tensor's error is
 //! taken relative to `max(1, max |g|)` of that tensor.
@@ -294,29 +295,109 @@ fn dit_flow_matching_gradients_of_one_step_match_the_twin() {
     let losses = Tensor::stack(&[&task, &balance], 0).unwrap();
     check("flow-matching losses", &losses, get(&d.io, "fm_losses"));
     let grads = (&task + &balance).unwrap().backward().unwrap();
-    let data = d.model.params().varmap().data().lock().unwrap();
+    let checked = check_grads("DiT", d.model.params().varmap(), &grads, &d.io);
+    assert!(checked > 150, "every parameter is checked ({checked})");
+}
+
+/// Every variable's gradient against the twin's `grad.NAME`, within [`TOL`] relative to
+/// `max(1, max |g|)`; returns how many were checked.
+fn check_grads(
+    what: &str,
+    varmap: &candle_nn::VarMap,
+    grads: &candle_core::backprop::GradStore,
+    io: &HashMap<String, Tensor>,
+) -> usize {
+    let data = varmap.data().lock().unwrap();
     let mut worst = (0f32, String::new());
+    let mut largest = 0f32;
     for (name, var) in data.iter() {
-        let twin = get(&d.io, &format!("grad.{name}"));
+        let twin = get(io, &format!("grad.{name}"));
         let ours = grads
             .get(var.as_tensor())
-            .unwrap_or_else(|| panic!("no gradient for {name}"));
+            .unwrap_or_else(|| panic!("{what}: no gradient for {name}"));
         let e = max_abs(ours, twin) / max_of(twin).max(1.0);
+        largest = largest.max(max_of(twin));
         if e > worst.0 {
             worst = (e, name.clone());
         }
         assert!(
             e <= TOL,
-            "gradient of {name}: relative error {e:e} > {TOL:e}"
+            "{what}: gradient of {name}: relative error {e:e} > {TOL:e}"
         );
     }
     eprintln!(
-        "gradients of {} parameters: worst relative error {:.3e} ({})",
+        "{what}: gradients of {} parameters, worst relative error {:.3e} ({}), largest |g| {largest:.3}",
         data.len(),
         worst.0,
         worst.1
     );
-    assert!(data.len() > 100, "every parameter is checked");
+    assert!(largest > 100.0 * TOL, "{what}: gradients are degenerate");
+    data.len()
+}
+
+#[test]
+fn dense_dit_with_text_embeddings_forward_and_gradients_match_the_twin() {
+    // The other DiT variant: dense FFNs, `crossattn_proj` over external text embeddings, no
+    // action pathways or padding-mask channel, two conditioning frames.
+    let model = load_model(&dir().join("dit_dense"), &Device::Cpu, false).expect("DiT loads");
+    assert!(model.config().moe.is_none() && model.config().action.is_none());
+    let io = io("dit_dense_io.safetensors");
+    let text = TextInput::Embeddings(get(&io, "text").clone());
+    let latents = get(&io, "fwd_latents");
+    let positions: Vec<usize> = (0..latents.dim(2).unwrap()).collect();
+    let inp = DitInput {
+        latents,
+        cond_mask: get(&io, "fwd_cond_mask"),
+        sigma: get(&io, "fwd_sigma"),
+        positions: &positions,
+        text: &text,
+        actions: None,
+        routed_scale: 1.0,
+    };
+    let out = model.forward(&inp, ModelAttention::Full(None)).unwrap();
+    check("dense DiT forward", &out.velocity, get(&io, "fwd_velocity"));
+
+    let clean = get(&io, "fm_clean");
+    let sigmas: Vec<f64> = get(&io, "fm_sigmas")
+        .to_vec1::<f32>()
+        .unwrap()
+        .into_iter()
+        .map(f64::from)
+        .collect();
+    let fb = flow_batch(clean, 2, &sigmas, get(&io, "fm_noise")).unwrap();
+    let out = model
+        .forward(
+            &DitInput {
+                latents: &fb.latents,
+                cond_mask: &fb.cond_mask,
+                sigma: &fb.sigma,
+                positions: &positions,
+                text: &text,
+                actions: None,
+                routed_scale: 1.0,
+            },
+            ModelAttention::Full(None),
+        )
+        .unwrap();
+    assert!(model.moe_balance_loss(&out.routing).unwrap().is_none());
+    let loss = flow_loss(&out.velocity, &fb.target, &fb.loss_mask).unwrap();
+    check(
+        "dense DiT flow-matching loss",
+        &loss.unsqueeze(0).unwrap(),
+        get(&io, "fm_losses"),
+    );
+    let grads = loss.backward().unwrap();
+    check_grads("dense DiT", model.params().varmap(), &grads, &io);
+    let names: BTreeSet<String> = model
+        .params()
+        .varmap()
+        .data()
+        .lock()
+        .unwrap()
+        .keys()
+        .cloned()
+        .collect();
+    assert_eq!(names, names_in(&dir().join("dit_dense/model.safetensors")));
 }
 
 #[test]
@@ -383,6 +464,25 @@ fn pixel_unet_step_and_rollout_match_the_twin() {
         .step(get(&io, "step_inputs"), get(&io, "step_joints"), &tasks)
         .unwrap();
     check("pixel_unet step", &step, get(&io, "step_output"));
+
+    // Gradients of `sum(step * probe)` through the trainable variables.
+    let mut varmap = candle_nn::VarMap::new();
+    let trainable = PixelUnet::new(
+        &cfg,
+        candle_nn::VarBuilder::from_varmap(&varmap, DType::F32, &dev),
+    )
+    .unwrap();
+    varmap.load(folder.join("model.safetensors")).unwrap();
+    let out = trainable
+        .step(get(&io, "step_inputs"), get(&io, "step_joints"), &tasks)
+        .unwrap();
+    let grads = (out * get(&io, "grad_probe"))
+        .unwrap()
+        .sum_all()
+        .unwrap()
+        .backward()
+        .unwrap();
+    check_grads("pixel_unet", &varmap, &grads, &io);
 
     // The served rollout: pooling, one step per frame with clamping, bilinear upsampling to u8,
     // three candidates in batches of two.
