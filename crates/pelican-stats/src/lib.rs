@@ -24,6 +24,8 @@
 //! * [`mod@calibration`] — accuracy, balanced accuracy, F1, AUROC, ECE, best threshold.
 //! * [`selection`] — Best-of-N selection metrics.
 //! * [`image_quality`] — PSNR and SSIM as scikit-image computes them.
+//! * [`reward`] — the dense reward, the group filter and advantages, and the clipped GRPO
+//!   objective of policy improvement (report Sec. 4.8).
 //! * [`pairwise`] — Bradley-Terry and Davidson-tie rankings from pairwise judgements
 //!   (maximum likelihood, Hessian standard errors under sum(theta) = 0, existence checks),
 //!   and judgements from two policies' evaluator scores q by a margin (issue 18).
@@ -39,6 +41,7 @@ pub mod mmrv;
 pub mod pairwise;
 pub mod ranking;
 mod ranks;
+pub mod reward;
 pub mod selection;
 mod validation;
 
@@ -58,4 +61,8 @@ pub use pairwise::{
     davidson, fit_pairwise, judge, judge_policies, judgements_from_scores,
 };
 pub use ranking::{RankingMetrics, ranking_metrics};
+pub use reward::{
+    ClipRange, ClippedObjective, GroupAssessment, GroupConfig, ResampleReason, RewardConfig,
+    RolloutScores, advantages, assess_group, clipped_objective, dense_return,
+};
 pub use selection::{SelectionMetrics, SelectionTrial, selection_metrics};

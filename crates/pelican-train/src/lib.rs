@@ -11,8 +11,11 @@
 //! - `pixel`: the pixel-space convolutional world model's trainer (one-step regression on
 //!   simulator transitions, weighted on what moves, noise on the conditioning frame).
 //! - `seeded_init`: seeded initialisation of candle variables (same seed, same weights).
+//! - `grpo`: the clipped GRPO objective over candle tensors (report Sec. 4.8); returns and
+//!   advantages are `pelican_stats::reward`.
 
 pub mod evaluator;
+pub mod grpo;
 pub mod pixel;
 pub mod seeded_init;
 pub mod world_model;
