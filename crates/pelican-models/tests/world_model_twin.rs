@@ -3,11 +3,11 @@
 //! `tools/fixtures/world_model/twin/` re-implements the architecture of docs/ARCHITECTURE.md,
 //! "World-model backbones", in ordinary torch ops and computes in float64 from the float32
 //! weights). Checked: the DiT forward (bidirectional with action FiLM and action-video Context
-//! Blocks, and under the teacher-forcing block-causal mask), the 4-step causal student rollout
-//! through the KV cache (with and without a rolling window), the gradients of one
-//! flow-matching step (report Sec. 3.1, 3.3, 3.4), the same for the dense variant with
-//! external text embeddings, the patch tokenizer (encode, decode, fit) and the pixel_unet
-//! backbone (one step, its gradients and a batched u8 rollout).
+//! Blocks, and under the teacher-forcing block-causal mask), the Euler sampler, the 4-step
+//! causal student rollout through the KV cache (with and without a rolling window), the
+//! gradients of one flow-matching step (report Sec. 3.1, 3.3, 3.4), the same for the dense
+//! variant with external text embeddings, the patch tokenizer (encode, decode, fit) and the
+//! pixel_unet backbone (one step, its gradients and a batched u8 rollout).
 //!
 //! Metric: maximum absolute error, every value here being O(1); a gradient tensor's error is
 //! taken relative to `max(1, max |g|)` of that tensor.
@@ -26,7 +26,7 @@ use pelican_models::tokenizer::{PatchTokenizer, VideoTokenizer};
 use pelican_models::world_model::causal::{
     ChunkSolver, SlotLayout, StreamHooks, generate_streaming, prefill,
 };
-use pelican_models::world_model::flow::{flow_batch, flow_loss};
+use pelican_models::world_model::flow::{flow_batch, flow_loss, sample_bidirectional};
 use pelican_models::world_model::{
     ActionConditions, DitInput, KvCache, ModelAttention, TextInput, Window, WorldModel, load_model,
 };
@@ -210,6 +210,24 @@ fn dit_teacher_forcing_forward_under_the_block_causal_mask_matches_the_twin() {
         &out.velocity,
         get(&d.io, "tf_velocity"),
     );
+}
+
+#[test]
+fn dit_bidirectional_euler_sampler_matches_the_twin() {
+    let d = dit();
+    let first = get(&d.io, "fwd_latents").narrow(2, 0, 1).unwrap();
+    let sample = sample_bidirectional(
+        &d.model,
+        &first,
+        get(&d.io, "euler_noise"),
+        &d.text,
+        Some(&d.actions),
+        4,
+        5.0,
+        |_| Ok(()),
+    )
+    .unwrap();
+    check("Euler sampler", &sample, get(&d.io, "euler_sample"));
 }
 
 #[test]
