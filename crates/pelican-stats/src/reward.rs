@@ -43,7 +43,8 @@ pub const DEFAULT_MIN_VALID: usize = 2;
 /// `sigma_R < 1e-6` (project choice; report Sec. 4.8 gives no value).
 pub const DEFAULT_MIN_RETURN_STD: f64 = 1e-6;
 /// Default `eps` of the advantage denominator: 1e-4, the constant of Hugging Face TRL's
-/// GRPO trainer (project choice; report Sec. 4.8 only asks for `eps > 0`).
+/// GRPO trainer (project choice; report Sec. 4.8 only asks for `eps > 0`). TRL divides by the
+/// sample standard deviation; this module uses the population one (module docs).
 pub const DEFAULT_ADVANTAGE_EPS: f64 = 1e-4;
 /// Default lower clip margin `eps_low`: 0.2, PPO's and DeepSeekMath GRPO's clip (the report
 /// cites shao2024deepseekmath for GRPO; Sec. 4.8 gives no value).
