@@ -8,7 +8,12 @@
 //! - Gaussian noise on the conditioning frame, so the model learns to correct the small errors
 //!   it meets when it is fed its own predictions;
 //! - `unroll` consecutive steps per sample, each fed the previous prediction with gradients
-//!   through the chain, against compounding error.
+//!   through the chain, against compounding error;
+//! - contact events oversampled: `contact_fraction` of each batch is drawn from the
+//!   transitions at and just after a gripper opens or closes (the unified layout's gripper
+//!   slots, docs/ARCHITECTURE.md "28-d action layout"), where a grasp is made or missed and an
+//!   object is carried, placed or dropped: the moments that decide the outcome, about an
+//!   eighth of a pick-and-place episode's transitions.
 //!
 //! Every step's randomness comes from `(seed, step)`, so a run resumed from its last
 //! checkpoint continues exactly as an uninterrupted one.
@@ -49,6 +54,15 @@ pub struct PixelTrainConfig {
     pub cond_noise: f64,
     /// Consecutive predicted steps per sample (1: teacher forcing only).
     pub unroll: usize,
+    /// Share of each batch drawn from contact transitions (0: every sample uniform over the
+    /// data, as before this lever existed; the random draws are then unchanged too).
+    pub contact_fraction: f64,
+    /// A contact transition is one where a gripper slot's opening changes by more than
+    /// `gripper_event_threshold`, and the `contact_window` transitions after it.
+    pub contact_window: usize,
+    pub gripper_event_threshold: f64,
+    /// Unified slots holding gripper openings (left and right side).
+    pub gripper_slots: Vec<usize>,
     pub seed: u64,
     /// Steps between checkpoints (weights, optimiser, state).
     pub checkpoint_every: u64,
@@ -69,6 +83,10 @@ impl Default for PixelTrainConfig {
             change_threshold: 0.05,
             cond_noise: 0.03,
             unroll: 1,
+            contact_fraction: 0.0,
+            contact_window: 2,
+            gripper_event_threshold: 0.2,
+            gripper_slots: vec![7, 21],
             seed: 0,
             checkpoint_every: 250,
         }
@@ -93,6 +111,28 @@ impl PixelTrainConfig {
         }
         if self.checkpoint_every == 0 {
             return Err(bad("checkpoint_every", "must be >= 1"));
+        }
+        if !(0.0..=1.0).contains(&self.contact_fraction) {
+            return Err(bad("contact_fraction", "must be within [0, 1]"));
+        }
+        if !(self.gripper_event_threshold.is_finite() && self.gripper_event_threshold > 0.0) {
+            return Err(bad("gripper_event_threshold", "must be finite and > 0"));
+        }
+        // The slots matter only where contacts are oversampled (a model with fewer action
+        // values than the unified layout trains as before).
+        if self.contact_fraction > 0.0
+            && let Some(&slot) = self
+                .gripper_slots
+                .iter()
+                .find(|&&s| s >= self.model.action_dim)
+        {
+            return Err(WorldModelError::Config {
+                field: "gripper_slots",
+                reason: format!(
+                    "slot {slot} is outside the model's {} action values",
+                    self.model.action_dim
+                ),
+            });
         }
         Ok(())
     }
@@ -215,6 +255,32 @@ impl PixelEpisodes {
         let at = (e * self.frames + t) * self.action_dim;
         &self.joints[at..at + self.action_dim]
     }
+
+    /// Every `(episode, first target frame)` of an unrolled chain of `unroll` steps that
+    /// starts at a contact transition (see [`PixelTrainConfig::contact_fraction`]), in data
+    /// order.
+    pub fn contact_starts(&self, cfg: &PixelTrainConfig) -> Vec<(usize, usize)> {
+        let k = cfg.unroll.min(self.frames - 1);
+        let thr = cfg.gripper_event_threshold as f32;
+        let mut starts = Vec::new();
+        for e in 0..self.len() {
+            let mut until = 0;
+            for t in 1..self.frames {
+                let (prev, cur) = (self.joint_row(e, t - 1), self.joint_row(e, t));
+                if cfg
+                    .gripper_slots
+                    .iter()
+                    .any(|&s| (cur[s] - prev[s]).abs() > thr)
+                {
+                    until = t + cfg.contact_window;
+                }
+                if t <= until && t <= self.frames - k {
+                    starts.push((e, t));
+                }
+            }
+        }
+        starts
+    }
 }
 
 /// One line of `loss_log.jsonl` and of the progress callback.
@@ -284,21 +350,38 @@ struct Batch {
     tasks: Tensor,
 }
 
+/// The batch's `(episode, first target frame)` samples: uniform over the data, except that
+/// `contact_fraction` of them come from `contacts` when there are any.
+fn sample_picks(
+    data: &PixelEpisodes,
+    contacts: &[(usize, usize)],
+    cfg: &PixelTrainConfig,
+    rng: &mut ChaCha8Rng,
+) -> Vec<(usize, usize)> {
+    let k = cfg.unroll.min(data.frames - 1);
+    let oversample = cfg.contact_fraction > 0.0 && !contacts.is_empty();
+    (0..cfg.batch)
+        .map(|_| {
+            if oversample && rng.random::<f64>() < cfg.contact_fraction {
+                return contacts[rng.random_range(0..contacts.len())];
+            }
+            let e = rng.random_range(0..data.len());
+            let t0 = rng.random_range(1..=data.frames - k);
+            (e, t0)
+        })
+        .collect()
+}
+
 fn sample_batch(
     data: &PixelEpisodes,
+    contacts: &[(usize, usize)],
     cfg: &PixelTrainConfig,
     rng: &mut ChaCha8Rng,
     device: &Device,
 ) -> Result<Batch> {
     let (b, r, k) = (cfg.batch, data.work, cfg.unroll.min(data.frames - 1));
     let px = data.px();
-    let picks: Vec<(usize, usize)> = (0..b)
-        .map(|_| {
-            let e = rng.random_range(0..data.len());
-            let t0 = rng.random_range(1..=data.frames - k);
-            (e, t0)
-        })
-        .collect();
+    let picks = sample_picks(data, contacts, cfg, rng);
     let noise = cfg.cond_noise as f32;
     let mut first = Vec::with_capacity(b * px);
     for &(e, t0) in &picks {
@@ -486,10 +569,18 @@ pub fn train_pixel_world_model(
         .open(out.join(LOG_FILE))
         .map_err(|s| io(out, s))?;
     let mut last_loss = f64::NAN;
+    let contacts = data.contact_starts(cfg);
+    if cfg.contact_fraction > 0.0 {
+        tracing::info!(
+            contact_starts = contacts.len(),
+            contact_fraction = cfg.contact_fraction,
+            "contact transitions oversampled"
+        );
+    }
     for step in start + 1..=cfg.steps {
         let mut rng =
             ChaCha8Rng::seed_from_u64(cfg.seed ^ step.wrapping_mul(0x9E37_79B9_7F4A_7C15));
-        let batch = sample_batch(data, cfg, &mut rng, &device)?;
+        let batch = sample_batch(data, &contacts, cfg, &mut rng, &device)?;
         let loss = chain_loss(&net, &batch)?;
         let grads = loss.backward()?;
         let grad_norm = opt.grad_norm(&grads)?;
@@ -616,5 +707,80 @@ mod tests {
         assert!((cfg.lr_at(10) - 1.0).abs() < 1e-12);
         assert!((cfg.lr_at(60) - 0.55).abs() < 1e-12);
         assert!((cfg.lr_at(110) - 0.1).abs() < 1e-12);
+    }
+
+    #[test]
+    fn contact_starts_are_the_gripper_events_and_the_window_after_them() -> Result<()> {
+        let model = PixelConfig::test_tiny(1);
+        let a = model.action_dim;
+        let frames = 10;
+        let mut data = PixelEpisodes::new(&model, frames);
+        let s = model.frame_size;
+        let rgb = vec![0u8; frames * s * s * 3];
+        // Episode 0: the gripper (slot 0 here) closes at frame 3 and opens at frame 8;
+        // episode 1: it never moves.
+        let opening = |t: usize| if (3..8).contains(&t) { 0.0 } else { 1.0 };
+        let mut j0 = vec![0.0f32; frames * a];
+        for t in 0..frames {
+            j0[t * a] = opening(t);
+        }
+        data.push(&model, &rgb, &rgb, &j0, 0)?;
+        data.push(&model, &rgb, &rgb, &vec![1.0; frames * a], 0)?;
+        let cfg = PixelTrainConfig {
+            model,
+            contact_fraction: 0.5,
+            contact_window: 2,
+            gripper_slots: vec![0],
+            unroll: 1,
+            ..PixelTrainConfig::default()
+        };
+        cfg.validate()?;
+        // Events at transitions 3 (closing) and 8 (opening), each with the 2 after it
+        // (clipped at the last transition, 9).
+        assert_eq!(
+            data.contact_starts(&cfg),
+            vec![(0, 3), (0, 4), (0, 5), (0, 8), (0, 9)]
+        );
+        // With unroll 3, a chain must fit: its first target frame is at most 10 - 3 = 7.
+        let chained = PixelTrainConfig {
+            unroll: 3,
+            ..cfg.clone()
+        };
+        assert_eq!(data.contact_starts(&chained), vec![(0, 3), (0, 4), (0, 5)]);
+
+        // A batch draws about contact_fraction of its samples from them: over many batches
+        // the share of contact starts is near 0.5 + 0.5 * (its share of all 18 starts).
+        let contacts = data.contact_starts(&cfg);
+        let big = PixelTrainConfig {
+            batch: 4000,
+            ..cfg.clone()
+        };
+        let mut rng = ChaCha8Rng::seed_from_u64(5);
+        let picks = sample_picks(&data, &contacts, &big, &mut rng);
+        let share = picks.iter().filter(|p| contacts.contains(p)).count() as f64 / 4000.0;
+        let expected = 0.5 + 0.5 * 5.0 / 18.0;
+        assert!((share - expected).abs() < 0.03, "{share} vs {expected}");
+        // Without oversampling the draws are those of the uniform sampler.
+        let plain = PixelTrainConfig {
+            contact_fraction: 0.0,
+            ..big
+        };
+        let (mut r1, mut r2) = (ChaCha8Rng::seed_from_u64(5), ChaCha8Rng::seed_from_u64(5));
+        assert_eq!(
+            sample_picks(&data, &contacts, &plain, &mut r1),
+            sample_picks(&data, &[], &plain, &mut r2)
+        );
+        // A slot outside the model's actions is refused by name.
+        let bad = PixelTrainConfig {
+            gripper_slots: vec![a],
+            ..cfg
+        };
+        assert!(
+            bad.validate()
+                .unwrap_err()
+                .to_string()
+                .contains("gripper_slots")
+        );
+        Ok(())
     }
 }
