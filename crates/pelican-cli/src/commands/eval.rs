@@ -19,6 +19,9 @@ use pelican_engine::model_version::ModelVersion;
 use pelican_engine::run_store::{RunState, RunStore};
 use pelican_engine::runs::gates::GateOutcome;
 use pelican_engine::runs::manager::stored_summary;
+use pelican_engine::runs::pairwise::{
+    PairwiseOutcome, PairwisePolicy, PairwiseRanking, PairwiseStats,
+};
 use pelican_engine::runs::summary::{
     PolicyStats, RankingStats, ReferenceSource, RunStatistics, RunSummary,
 };
@@ -26,7 +29,9 @@ use pelican_engine::runs::{RunBackends, RunManager, RunManagerConfig, SuiteSourc
 use pelican_engine::suite::ValidSuite;
 use pelican_engine::world_model::{WorldModelHandle, WorldModelQueueConfig};
 use pelican_proto::v1;
-use pelican_stats::{BootstrapConfig, Correlation, Interval, MetricInterval, RankingIntervals};
+use pelican_stats::{
+    BootstrapConfig, Correlation, Interval, MetricInterval, PairwiseModel, RankingIntervals,
+};
 
 use crate::cli::EvalArgs;
 use crate::error::CliError;
@@ -459,6 +464,65 @@ fn summary_of_run(run: &v1::EvaluationRun, suite: Option<&ValidSuite>) -> RunSum
             ranking_unresolved: run.ranking_unresolved,
             unresolved_pairs: Vec::new(),
             gates,
+            pairwise: run.pairwise.as_ref().map(pairwise_from_wire),
         },
+    }
+}
+
+/// The server's pairwise ranking back in the engine's form (docs/ARCHITECTURE.md, "Reward,
+/// GRPO and Bradley-Terry").
+fn pairwise_from_wire(p: &v1::PairwiseRanking) -> PairwiseStats {
+    let correlation = |c: &Option<v1::Correlation>| {
+        c.as_ref().map(|c| Correlation {
+            value: c.value,
+            p_value: c.p_value,
+        })
+    };
+    let outcome = if p.not_rankable.is_empty() {
+        PairwiseOutcome::Ranked(PairwiseRanking {
+            model: if p.davidson {
+                PairwiseModel::Davidson
+            } else {
+                PairwiseModel::BradleyTerry
+            },
+            tie_parameter: p.davidson.then_some(p.tie_parameter),
+            log_likelihood: p.log_likelihood,
+            policies: p
+                .policies
+                .iter()
+                .map(|s| PairwisePolicy {
+                    name: s.name.clone(),
+                    log_strength: s.log_strength,
+                    standard_error: s.standard_error,
+                    interval: s.interval.map_or(
+                        Interval {
+                            lower: f64::NAN,
+                            upper: f64::NAN,
+                        },
+                        |i| Interval {
+                            lower: i.lower,
+                            upper: i.upper,
+                        },
+                    ),
+                    rank: s.rank as usize,
+                    best_rank: s.best_rank as usize,
+                    worst_rank: s.worst_rank as usize,
+                })
+                .collect(),
+            kendall_estimated: correlation(&p.kendall_estimated),
+            kendall_reference: correlation(&p.kendall_reference),
+        })
+    } else {
+        PairwiseOutcome::NotRankable {
+            reason: p.not_rankable.clone(),
+        }
+    };
+    PairwiseStats {
+        tie_margin: p.tie_margin,
+        confidence: p.confidence,
+        judgements: p.judgements,
+        decisive: p.decisive,
+        ties: p.ties,
+        outcome,
     }
 }

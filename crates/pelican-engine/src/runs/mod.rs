@@ -13,6 +13,8 @@
 //!   cancellation and deadlines.
 //! - [`summary`]: per-policy estimates with Wilson intervals, the ranking table (reusing
 //!   [`crate::ranking`]), unresolved neighbours and gates, from stored results.
+//! - [`pairwise`]: the Bradley-Terry ranking from pairwise judgements on q, beside the
+//!   success-rate ranking, with Kendall's tau-b between the two.
 //! - [`gates`]: CI gate verdicts (no_regression by an exact McNemar test).
 //! - [`manager`]: [`manager::RunManager`], start / get / watch / cancel for the server and the
 //!   CLI.
@@ -26,6 +28,9 @@ pub mod gates;
 mod ids;
 pub mod judge;
 pub mod manager;
+pub mod pairwise;
+#[cfg(test)]
+mod pairwise_tests;
 pub mod plan;
 pub mod report;
 pub mod runner;

@@ -9,6 +9,7 @@ use pelican_report::{
     ScatterPoint, Section, SuiteEntry, Table,
 };
 
+use crate::runs::pairwise::{PairwiseOutcome, PairwiseStats};
 use crate::runs::summary::{ReferenceSource, RunSummary};
 use crate::suite::ValidSuite;
 
@@ -217,6 +218,7 @@ pub fn run_report(summary: &RunSummary, suite: Option<&ValidSuite>) -> (Report, 
         format!("Ranking resolved: no neighbouring {level} Wilson intervals overlap.")
     });
     report = report.with_section(ranking);
+    report = report.with_section(pairwise_section(stats.pairwise.as_ref(), stats.complete));
 
     // Per task.
     if stats.tasks.iter().any(|t| !t.is_empty())
@@ -322,7 +324,8 @@ pub fn run_report(summary: &RunSummary, suite: Option<&ValidSuite>) -> (Report, 
                 .row([
                     "bootstrap",
                     &format!("{} resamples, seed {}", b.resamples, b.seed),
-                ]),
+                ])
+                .row(["pairwise tie margin", &suite.tie_margin().to_string()]),
         );
         let mut datasets = Table::new(["policy", "episodes"]).left(&[1]);
         for p in suite.policies() {
@@ -377,8 +380,79 @@ pub fn run_report(summary: &RunSummary, suite: Option<&ValidSuite>) -> (Report, 
         settings.insert("conditions".into(), suite.conditions().into());
         settings.insert("resamples".into(), suite.bootstrap().resamples.into());
         settings.insert("sampling_steps".into(), suite.sampling_steps().into());
+        settings.insert("tie_margin".into(), suite.tie_margin().into());
     }
     (report, manifest)
+}
+
+/// Title of the pairwise section (docs/ARCHITECTURE.md, "Reward, GRPO and Bradley-Terry").
+pub const PAIRWISE_SECTION: &str = "Pairwise (Bradley-Terry) ranking";
+
+/// The Bradley-Terry ranking beside the success-rate ranking, with Kendall's tau-b between them.
+fn pairwise_section(pairwise: Option<&PairwiseStats>, complete: bool) -> Section {
+    let section = Section::new(PAIRWISE_SECTION);
+    let Some(pw) = pairwise else {
+        return section.text(if complete {
+            "The pairwise ranking needs at least two policies."
+        } else {
+            "The pairwise ranking is fitted once every item has finished."
+        });
+    };
+    let level = format!("{:.0}%", pw.confidence * 100.0);
+    let mut section = section.text(format!(
+        "At every condition each pair of policies is judged on the evaluator's q: a win when          the difference exceeds the tie margin {}, a tie otherwise ({} judgements: {} decisive,          {} ties).",
+        pw.tie_margin, pw.judgements, pw.decisive, pw.ties
+    ));
+    match &pw.outcome {
+        PairwiseOutcome::NotRankable { reason } => {
+            section = section.text(format!("Not rankable: {reason}."));
+        }
+        PairwiseOutcome::Ranked(r) => {
+            let mut t = Table::new([
+                "BT rank",
+                "policy",
+                "log-strength",
+                "SE",
+                &format!("Wald {level}"),
+                "rank range",
+            ])
+            .left(&[1])
+            .with_caption(PAIRWISE_SECTION);
+            for p in &r.policies {
+                t.push_row([
+                    p.rank.to_string(),
+                    p.name.clone(),
+                    format!("{:.4}", p.log_strength),
+                    format!("{:.4}", p.standard_error),
+                    format!("[{:.4}, {:.4}]", p.interval.lower, p.interval.upper),
+                    if p.best_rank == p.worst_rank {
+                        p.best_rank.to_string()
+                    } else {
+                        format!("{}–{}", p.best_rank, p.worst_rank)
+                    },
+                ]);
+            }
+            section = section.table(t);
+            let model = match r.model {
+                pelican_stats::PairwiseModel::BradleyTerry => "Bradley-Terry (no ties)".to_string(),
+                pelican_stats::PairwiseModel::Davidson => format!(
+                    "Bradley-Terry with Davidson's ties (nu = {})",
+                    format::opt3(r.tie_parameter)
+                ),
+            };
+            let tau = |c: Option<pelican_stats::Correlation>| {
+                c.map_or(UNDEFINED.to_string(), |c| {
+                    format!("{:.4} (p = {})", c.value, format::p_value(c.p_value))
+                })
+            };
+            section = section.text(format!(
+                "Model: {model}, fitted by maximum likelihood; log-strengths sum to 0,                  intervals are Wald intervals at {level}. Kendall tau-b between the                  log-strengths and the estimated success rates: {}; and the reference success                  rates: {}.",
+                tau(r.kendall_estimated),
+                tau(r.kendall_reference)
+            ));
+        }
+    }
+    section
 }
 
 fn short(sha: &str) -> &str {

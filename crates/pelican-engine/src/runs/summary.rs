@@ -3,7 +3,8 @@
 //! a, u, and the reference rate (the suite's, else the episodes' ground truth); across policies
 //! the ranking table of [`crate::ranking::rank_policies`] (Pearson, Spearman, Kendall with
 //! p-values, MMRV, MAE, paired-bootstrap intervals over conditions); whether neighbouring
-//! policies' intervals overlap; and, once every item is done, the gates.
+//! policies' intervals overlap; and, once every item is done, the gates and the pairwise
+//! (Bradley-Terry) ranking beside the success-rate one ([`crate::runs::pairwise`]).
 //!
 //! [`Tally`] accumulates results one at a time, so a running run's progress snapshot costs
 //! O(policies x tasks), not O(results); the finished run's statistics come from the same
@@ -17,6 +18,7 @@ use crate::model_version::ModelVersion;
 use crate::ranking::{BootstrapInput, PolicyInput, ValidRankPolicies, rank_policies};
 use crate::run_store::{RunState, StoredResult};
 use crate::runs::gates::{self, GateInputs, GateOutcome};
+use crate::runs::pairwise::{PairwiseInputs, PairwiseStats, pairwise_stats};
 use crate::suite::{SuiteGate, ValidSuite};
 
 /// Where a policy's reference success rate comes from.
@@ -104,6 +106,9 @@ pub struct RunStatistics {
     pub unresolved_pairs: Vec<UnresolvedPair>,
     /// Evaluated only once every item finished; empty before.
     pub gates: Vec<GateOutcome>,
+    /// The Bradley-Terry ranking from pairwise judgements on q, once every item finished and
+    /// with at least two policies (docs/ARCHITECTURE.md, "Reward, GRPO and Bradley-Terry").
+    pub pairwise: Option<PairwiseStats>,
 }
 
 impl RunStatistics {
@@ -147,6 +152,8 @@ struct PolicyTally {
     sums: [f64; 4],
     /// Per condition: (estimated z, ground truth) once finished.
     outcomes: Vec<Option<(bool, bool)>>,
+    /// Per condition: the evaluator's q once finished (the pairwise judgements').
+    scores: Vec<Option<f64>>,
     tasks: Vec<Counts>,
 }
 
@@ -158,6 +165,7 @@ pub struct Tally {
     conditions_per_dataset: usize,
     confidence: f64,
     bootstrap: BootstrapConfig,
+    tie_margin: f64,
     gates: Vec<SuiteGate>,
     tasks: Vec<String>,
     policies: Vec<PolicyTally>,
@@ -180,6 +188,7 @@ impl Tally {
             conditions_per_dataset: suite.conditions(),
             confidence: suite.bootstrap().confidence,
             bootstrap: suite.bootstrap(),
+            tie_margin: suite.tie_margin(),
             gates: suite.gates().to_vec(),
             tasks: vec![String::new(); datasets],
             policies: suite
@@ -189,6 +198,7 @@ impl Tally {
                     counts: Counts::default(),
                     sums: [0.0; 4],
                     outcomes: vec![None; per_policy],
+                    scores: vec![None; per_policy],
                     tasks: vec![Counts::default(); datasets],
                 })
                 .collect(),
@@ -247,6 +257,7 @@ impl Tally {
             return Ok(false);
         }
         *slot = Some((result.success, result.reference_success));
+        tally.scores[condition] = Some(result.q);
         let dataset = condition / per_dataset;
         for counts in [&mut tally.counts, &mut tally.tasks[dataset]] {
             counts.n += 1;
@@ -310,6 +321,11 @@ impl Tally {
             }
             (false, _) => Vec::new(),
         };
+        let pairwise = if complete {
+            self.pairwise(&policies)
+        } else {
+            None
+        };
         Ok(RunStatistics {
             completed: self.completed,
             total: self.total(),
@@ -323,6 +339,31 @@ impl Tally {
             ranking_unresolved: !unresolved_pairs.is_empty(),
             unresolved_pairs,
             gates,
+            pairwise,
+        })
+    }
+
+    /// The pairwise ranking of a finished run: q of every policy at every shared condition
+    /// (condition c is the same initial condition for every policy).
+    fn pairwise(&self, policies: &[PolicyStats]) -> Option<PairwiseStats> {
+        let scores: Vec<Vec<f64>> = self
+            .policies
+            .iter()
+            .map(|t| t.scores.iter().copied().collect::<Option<Vec<f64>>>())
+            .collect::<Option<_>>()?;
+        let estimated: Vec<f64> = policies
+            .iter()
+            .map(|p| p.estimated_success_rate.unwrap_or(0.0))
+            .collect();
+        let reference: Option<Vec<f64>> =
+            policies.iter().map(|p| p.reference_success_rate).collect();
+        pairwise_stats(&PairwiseInputs {
+            names: &self.names,
+            scores: &scores,
+            estimated: &estimated,
+            reference: reference.as_deref(),
+            tie_margin: self.tie_margin,
+            confidence: self.confidence,
         })
     }
 

@@ -38,6 +38,23 @@ pub(super) fn check_bootstrap(
     })
 }
 
+/// `[pairwise] tie_margin`: a margin on q in [0, 1] (docs/ARCHITECTURE.md, "Reward, GRPO and
+/// Bradley-Terry").
+pub(super) fn check_pairwise(file: Option<PairwiseFile>) -> Result<f64, ValidationError> {
+    let Some(PairwiseFile { tie_margin }) = file else {
+        return Ok(pelican_stats::DEFAULT_TIE_MARGIN);
+    };
+    match tie_margin {
+        None => Ok(pelican_stats::DEFAULT_TIE_MARGIN),
+        Some(m) => check_in_range(
+            &FieldPath::root("pairwise").field("tie_margin"),
+            m,
+            0.0,
+            1.0,
+        ),
+    }
+}
+
 pub(super) fn check_tasks(tasks: Vec<TaskFile>) -> Result<Vec<TaskOverride>, ValidationError> {
     let root = FieldPath::root("tasks");
     check_count(&root, tasks.len(), 0, MAX_TASKS)?;

@@ -42,6 +42,8 @@ pub(super) struct SuiteFile {
     pub(super) sampling_steps: Option<u32>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub(super) bootstrap: Option<BootstrapFile>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub(super) pairwise: Option<PairwiseFile>,
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub(super) tasks: Vec<TaskFile>,
     pub(super) policies: Vec<PolicyFile>,
@@ -58,6 +60,15 @@ pub(super) struct BootstrapFile {
     pub(super) confidence: Option<f64>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub(super) seed: Option<u64>,
+}
+
+/// `[pairwise]`: the Bradley-Terry ranking's judgements (docs/ARCHITECTURE.md, "Reward, GRPO
+/// and Bradley-Terry").
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub(super) struct PairwiseFile {
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub(super) tie_margin: Option<f64>,
 }
 
 #[derive(Debug, Clone, Serialize, Deserialize)]

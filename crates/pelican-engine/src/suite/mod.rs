@@ -17,6 +17,9 @@
 //! confidence = 0.95                 # (0, 1); also the Wilson intervals' level
 //! seed = 0                          # default: the suite seed
 //!
+//! [pairwise]                        # optional: the Bradley-Terry ranking's judgements
+//! tie_margin = 0.05                 # [0, 1]; |q_i - q_j| <= margin is a tie (default 0.05)
+//!
 //! [[tasks]]                         # optional overrides of a dataset manifest's task
 //! name = "pick_place"               # the manifest's task.name
 //! instruction = "put the red cube on the plate"

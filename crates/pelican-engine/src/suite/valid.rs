@@ -19,6 +19,7 @@ pub struct ValidSuite {
     seed: u64,
     sampling_steps: u32,
     bootstrap: BootstrapConfig,
+    tie_margin: f64,
     tasks: Vec<TaskOverride>,
     policies: Vec<SuitePolicy>,
     gates: Vec<SuiteGate>,
@@ -103,6 +104,12 @@ impl ValidSuite {
     pub fn bootstrap(&self) -> BootstrapConfig {
         self.bootstrap
     }
+    /// Margin on q below which two policies' rollouts of a condition tie in the pairwise
+    /// (Bradley-Terry) ranking; `[pairwise] tie_margin`, default
+    /// [`pelican_stats::DEFAULT_TIE_MARGIN`].
+    pub fn tie_margin(&self) -> f64 {
+        self.tie_margin
+    }
     pub fn tasks(&self) -> &[TaskOverride] {
         &self.tasks
     }
@@ -165,6 +172,7 @@ pub(super) fn check_suite(
         seed,
         sampling_steps,
         bootstrap,
+        pairwise,
         tasks,
         policies,
         gates,
@@ -197,6 +205,7 @@ pub(super) fn check_suite(
             .error(format!("must be at most {max_steps}, got {sampling_steps}")));
     }
     let bootstrap = check_bootstrap(bootstrap, seed)?;
+    let tie_margin = check_pairwise(pairwise)?;
     let tasks = check_tasks(tasks)?;
     let policies = check_policies(policies, base_dir, rule)?;
     let per_policy = conditions * policies[0].episodes.len();
@@ -227,6 +236,7 @@ pub(super) fn check_suite(
         seed,
         sampling_steps,
         bootstrap,
+        tie_margin,
         tasks,
         policies,
         gates,

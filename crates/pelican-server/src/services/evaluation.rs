@@ -10,11 +10,13 @@ use futures::Stream;
 use pelican_engine::EngineError;
 use pelican_engine::ranking::RankingReport;
 use pelican_engine::run_store::RunState;
+use pelican_engine::runs::pairwise::{PairwiseOutcome, PairwiseStats};
 use pelican_engine::runs::summary::RunSummary;
 use pelican_engine::runs::{RunManager, SuiteSource};
 use pelican_engine::validation::FieldPath;
 use pelican_proto::v1;
 use pelican_proto::v1::evaluation_server::Evaluation;
+use pelican_stats::PairwiseModel;
 use tonic::{Request, Response, Status};
 
 use crate::{convert, observe, status};
@@ -107,7 +109,52 @@ pub fn run_message(summary: RunSummary) -> v1::EvaluationRun {
         gates,
         error: error.unwrap_or_default(),
         models: models.iter().map(convert::model_version).collect(),
+        pairwise: statistics.pairwise.as_ref().map(pairwise_message),
     }
+}
+
+/// The wire form of the pairwise ranking (docs/ARCHITECTURE.md, "Reward, GRPO and
+/// Bradley-Terry"); `not_rankable` carries the reason when there is no estimate.
+fn pairwise_message(p: &PairwiseStats) -> v1::PairwiseRanking {
+    let mut out = v1::PairwiseRanking {
+        tie_margin: p.tie_margin,
+        confidence: p.confidence,
+        judgements: p.judgements,
+        decisive: p.decisive,
+        ties: p.ties,
+        ..v1::PairwiseRanking::default()
+    };
+    match &p.outcome {
+        PairwiseOutcome::NotRankable { reason } => out.not_rankable = reason.clone(),
+        PairwiseOutcome::Ranked(r) => {
+            let correlation = |c: pelican_stats::Correlation| v1::Correlation {
+                value: c.value,
+                p_value: c.p_value,
+            };
+            out.davidson = match r.model {
+                PairwiseModel::BradleyTerry => false,
+                PairwiseModel::Davidson => true,
+            };
+            out.tie_parameter = r.tie_parameter.unwrap_or(0.0);
+            out.log_likelihood = r.log_likelihood;
+            out.kendall_estimated = r.kendall_estimated.map(correlation);
+            out.kendall_reference = r.kendall_reference.map(correlation);
+            out.policies = r
+                .policies
+                .iter()
+                .map(|s| v1::PairwiseStrength {
+                    name: s.name.clone(),
+                    log_strength: s.log_strength,
+                    standard_error: s.standard_error,
+                    interval: Some(convert::interval(s.interval)),
+                    rank: u32::try_from(s.rank).unwrap_or(u32::MAX),
+                    best_rank: u32::try_from(s.best_rank).unwrap_or(u32::MAX),
+                    worst_rank: u32::try_from(s.worst_rank).unwrap_or(u32::MAX),
+                })
+                .collect();
+        }
+    }
+    out
 }
 
 fn is_final(run: &v1::EvaluationRun) -> bool {

@@ -164,7 +164,7 @@ class CancelEvaluationRequest(_message.Message):
     def __init__(self, run_id: _Optional[str] = ...) -> None: ...
 
 class EvaluationRun(_message.Message):
-    __slots__ = ("run_id", "suite_name", "suite_sha256", "state", "completed", "total", "policies", "metrics", "ranking_unresolved", "gates", "error", "models")
+    __slots__ = ("run_id", "suite_name", "suite_sha256", "state", "completed", "total", "policies", "metrics", "ranking_unresolved", "gates", "error", "models", "pairwise")
     RUN_ID_FIELD_NUMBER: _ClassVar[int]
     SUITE_NAME_FIELD_NUMBER: _ClassVar[int]
     SUITE_SHA256_FIELD_NUMBER: _ClassVar[int]
@@ -177,6 +177,7 @@ class EvaluationRun(_message.Message):
     GATES_FIELD_NUMBER: _ClassVar[int]
     ERROR_FIELD_NUMBER: _ClassVar[int]
     MODELS_FIELD_NUMBER: _ClassVar[int]
+    PAIRWISE_FIELD_NUMBER: _ClassVar[int]
     run_id: str
     suite_name: str
     suite_sha256: str
@@ -189,7 +190,54 @@ class EvaluationRun(_message.Message):
     gates: _containers.RepeatedCompositeFieldContainer[GateResult]
     error: str
     models: _containers.RepeatedCompositeFieldContainer[_common_pb2.ModelVersion]
-    def __init__(self, run_id: _Optional[str] = ..., suite_name: _Optional[str] = ..., suite_sha256: _Optional[str] = ..., state: _Optional[_Union[RunState, str]] = ..., completed: _Optional[int] = ..., total: _Optional[int] = ..., policies: _Optional[_Iterable[_Union[PolicyRanking, _Mapping]]] = ..., metrics: _Optional[_Union[RankingMetrics, _Mapping]] = ..., ranking_unresolved: _Optional[bool] = ..., gates: _Optional[_Iterable[_Union[GateResult, _Mapping]]] = ..., error: _Optional[str] = ..., models: _Optional[_Iterable[_Union[_common_pb2.ModelVersion, _Mapping]]] = ...) -> None: ...
+    pairwise: PairwiseRanking
+    def __init__(self, run_id: _Optional[str] = ..., suite_name: _Optional[str] = ..., suite_sha256: _Optional[str] = ..., state: _Optional[_Union[RunState, str]] = ..., completed: _Optional[int] = ..., total: _Optional[int] = ..., policies: _Optional[_Iterable[_Union[PolicyRanking, _Mapping]]] = ..., metrics: _Optional[_Union[RankingMetrics, _Mapping]] = ..., ranking_unresolved: _Optional[bool] = ..., gates: _Optional[_Iterable[_Union[GateResult, _Mapping]]] = ..., error: _Optional[str] = ..., models: _Optional[_Iterable[_Union[_common_pb2.ModelVersion, _Mapping]]] = ..., pairwise: _Optional[_Union[PairwiseRanking, _Mapping]] = ...) -> None: ...
+
+class PairwiseRanking(_message.Message):
+    __slots__ = ("tie_margin", "confidence", "judgements", "decisive", "ties", "not_rankable", "davidson", "tie_parameter", "log_likelihood", "policies", "kendall_estimated", "kendall_reference")
+    TIE_MARGIN_FIELD_NUMBER: _ClassVar[int]
+    CONFIDENCE_FIELD_NUMBER: _ClassVar[int]
+    JUDGEMENTS_FIELD_NUMBER: _ClassVar[int]
+    DECISIVE_FIELD_NUMBER: _ClassVar[int]
+    TIES_FIELD_NUMBER: _ClassVar[int]
+    NOT_RANKABLE_FIELD_NUMBER: _ClassVar[int]
+    DAVIDSON_FIELD_NUMBER: _ClassVar[int]
+    TIE_PARAMETER_FIELD_NUMBER: _ClassVar[int]
+    LOG_LIKELIHOOD_FIELD_NUMBER: _ClassVar[int]
+    POLICIES_FIELD_NUMBER: _ClassVar[int]
+    KENDALL_ESTIMATED_FIELD_NUMBER: _ClassVar[int]
+    KENDALL_REFERENCE_FIELD_NUMBER: _ClassVar[int]
+    tie_margin: float
+    confidence: float
+    judgements: int
+    decisive: int
+    ties: int
+    not_rankable: str
+    davidson: bool
+    tie_parameter: float
+    log_likelihood: float
+    policies: _containers.RepeatedCompositeFieldContainer[PairwiseStrength]
+    kendall_estimated: Correlation
+    kendall_reference: Correlation
+    def __init__(self, tie_margin: _Optional[float] = ..., confidence: _Optional[float] = ..., judgements: _Optional[int] = ..., decisive: _Optional[int] = ..., ties: _Optional[int] = ..., not_rankable: _Optional[str] = ..., davidson: _Optional[bool] = ..., tie_parameter: _Optional[float] = ..., log_likelihood: _Optional[float] = ..., policies: _Optional[_Iterable[_Union[PairwiseStrength, _Mapping]]] = ..., kendall_estimated: _Optional[_Union[Correlation, _Mapping]] = ..., kendall_reference: _Optional[_Union[Correlation, _Mapping]] = ...) -> None: ...
+
+class PairwiseStrength(_message.Message):
+    __slots__ = ("name", "log_strength", "standard_error", "interval", "rank", "best_rank", "worst_rank")
+    NAME_FIELD_NUMBER: _ClassVar[int]
+    LOG_STRENGTH_FIELD_NUMBER: _ClassVar[int]
+    STANDARD_ERROR_FIELD_NUMBER: _ClassVar[int]
+    INTERVAL_FIELD_NUMBER: _ClassVar[int]
+    RANK_FIELD_NUMBER: _ClassVar[int]
+    BEST_RANK_FIELD_NUMBER: _ClassVar[int]
+    WORST_RANK_FIELD_NUMBER: _ClassVar[int]
+    name: str
+    log_strength: float
+    standard_error: float
+    interval: _common_pb2.Interval
+    rank: int
+    best_rank: int
+    worst_rank: int
+    def __init__(self, name: _Optional[str] = ..., log_strength: _Optional[float] = ..., standard_error: _Optional[float] = ..., interval: _Optional[_Union[_common_pb2.Interval, _Mapping]] = ..., rank: _Optional[int] = ..., best_rank: _Optional[int] = ..., worst_rank: _Optional[int] = ...) -> None: ...
 
 class GateResult(_message.Message):
     __slots__ = ("name", "passed", "detail")
