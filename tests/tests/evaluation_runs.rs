@@ -15,6 +15,7 @@ use pelican_engine::embodiment::Embodiments;
 use pelican_engine::evaluator::{EvaluatorHandle, EvaluatorQueueConfig};
 use pelican_engine::run_store::RunStore;
 use pelican_engine::runs::RunManagerConfig;
+use pelican_engine::runs::pairwise::{PairwiseInputs, PairwiseOutcome, pairwise_stats};
 use pelican_engine::world_model::{WorldModelHandle, WorldModelQueueConfig};
 use pelican_proto::v1;
 use pelican_proto::v1::evaluation_client::EvaluationClient;
@@ -256,6 +257,58 @@ async fn runs_stream_progress_finish_with_statistics_and_resume_after_cancel() {
         "paired bootstrap over conditions"
     );
 
+    // The pairwise (Bradley-Terry) ranking is that of the stored q (docs/ARCHITECTURE.md,
+    // "Reward, GRPO and Bradley-Terry"): the engine's computation on the same results.
+    let pairwise = last
+        .pairwise
+        .clone()
+        .expect("a finished run has a pairwise ranking");
+    assert_eq!(pairwise.judgements, CONDITIONS as u64);
+    assert_eq!(pairwise.decisive + pairwise.ties, pairwise.judgements);
+    let names: Vec<String> = POLICIES.iter().map(|n| n.to_string()).collect();
+    let scores: Vec<Vec<f64>> = POLICIES
+        .iter()
+        .map(|name| {
+            let mut mine: Vec<_> = results.iter().filter(|r| r.policy == *name).collect();
+            mine.sort_by_key(|r| r.condition);
+            mine.iter().map(|r| r.q).collect()
+        })
+        .collect();
+    let estimated: Vec<f64> = last
+        .policies
+        .iter()
+        .map(|p| p.estimated_success_rate)
+        .collect();
+    let expected = pairwise_stats(&PairwiseInputs {
+        names: &names,
+        scores: &scores,
+        estimated: &estimated,
+        reference: None,
+        tie_margin: pairwise.tie_margin,
+        confidence: pairwise.confidence,
+    })
+    .unwrap();
+    match &expected.outcome {
+        PairwiseOutcome::NotRankable { reason } => {
+            assert_eq!(&pairwise.not_rankable, reason);
+            assert!(pairwise.policies.is_empty());
+        }
+        PairwiseOutcome::Ranked(r) => {
+            assert!(pairwise.not_rankable.is_empty(), "{pairwise:?}");
+            let wire: Vec<(&str, f64)> = pairwise
+                .policies
+                .iter()
+                .map(|p| (p.name.as_str(), p.log_strength))
+                .collect();
+            let engine: Vec<(&str, f64)> = r
+                .policies
+                .iter()
+                .map(|p| (p.name.as_str(), p.log_strength))
+                .collect();
+            assert_eq!(wire, engine);
+        }
+    }
+
     // GetEvaluation answers the same as the last watched state; watching a finished run
     // yields it once.
     let got = client
@@ -300,6 +353,7 @@ async fn runs_stream_progress_finish_with_statistics_and_resume_after_cancel() {
     assert_eq!(after.policies, last.policies);
     assert_eq!(after.metrics, last.metrics);
     assert_eq!(after.gates, last.gates);
+    assert_eq!(after.pairwise, last.pairwise);
     let a = store.results(&run_id).unwrap();
     let b = store.results(&second).unwrap();
     let key = |r: &pelican_engine::run_store::StoredResult| {

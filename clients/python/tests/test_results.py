@@ -73,6 +73,46 @@ def test_run_without_references_has_no_metrics():
     assert RunState.CANCELLED.finished
 
 
+def test_run_pairwise_ranking_and_not_rankable():
+    ranked = evaluation_pb2.EvaluationRun(
+        run_id="r1",
+        pairwise=evaluation_pb2.PairwiseRanking(
+            tie_margin=0.05,
+            confidence=0.95,
+            judgements=3,
+            decisive=2,
+            ties=1,
+            davidson=True,
+            tie_parameter=0.5,
+            policies=[
+                evaluation_pb2.PairwiseStrength(
+                    name="a",
+                    log_strength=0.4,
+                    standard_error=0.2,
+                    interval=common_pb2.Interval(lower=0.0, upper=0.8),
+                    rank=1,
+                    best_rank=1,
+                    worst_rank=2,
+                )
+            ],
+            kendall_estimated=evaluation_pb2.Correlation(value=1.0, p_value=0.3),
+        ),
+    )
+    pairwise = results.run_from_proto(ranked).pairwise
+    assert pairwise is not None and pairwise.not_rankable == ""
+    assert (pairwise.tie_parameter, pairwise.ties) == (0.5, 1)
+    assert pairwise.policies[0].interval == results.Interval(0.0, 0.8)
+    assert pairwise.kendall_estimated == results.Correlation(1.0, 0.3)
+    assert pairwise.kendall_reference is None
+    degenerate = evaluation_pb2.EvaluationRun(
+        pairwise=evaluation_pb2.PairwiseRanking(not_rankable="a never loses to b")
+    )
+    pairwise = results.run_from_proto(degenerate).pairwise
+    assert pairwise.not_rankable == "a never loses to b" and pairwise.policies == []
+    assert pairwise.tie_parameter is None
+    assert results.run_from_proto(evaluation_pb2.EvaluationRun()).pairwise is None
+
+
 def test_absent_correlation_and_interval_are_none():
     message = evaluation_pb2.RankPoliciesResponse(
         metrics=evaluation_pb2.RankingMetrics(

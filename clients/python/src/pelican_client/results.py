@@ -265,6 +265,70 @@ class GateResult:
 
 
 @dataclass(frozen=True)
+class PairwiseStrength:
+    """One policy of the Bradley-Terry ranking: log-strength (the policies' sum to 0), its
+    standard error and Wald interval, its rank (1 = strongest) and the ranks the intervals
+    allow."""
+
+    name: str
+    log_strength: float
+    standard_error: float
+    interval: Optional[Interval]
+    rank: int
+    best_rank: int
+    worst_rank: int
+
+
+@dataclass(frozen=True)
+class PairwiseRanking:
+    """The Bradley-Terry ranking from pairwise judgements on q, beside the success-rate ranking.
+
+    ``not_rankable`` is the reason (naming the policies) when no finite estimate exists; the
+    fitted fields are then empty."""
+
+    tie_margin: float
+    confidence: float
+    judgements: int
+    decisive: int
+    ties: int
+    not_rankable: str
+    davidson: bool
+    tie_parameter: Optional[float]
+    log_likelihood: float
+    policies: list[PairwiseStrength]
+    kendall_estimated: Optional[Correlation]
+    kendall_reference: Optional[Correlation]
+
+
+def pairwise_from_proto(message: evaluation_pb2.PairwiseRanking) -> PairwiseRanking:
+    return PairwiseRanking(
+        tie_margin=message.tie_margin,
+        confidence=message.confidence,
+        judgements=message.judgements,
+        decisive=message.decisive,
+        ties=message.ties,
+        not_rankable=message.not_rankable,
+        davidson=message.davidson,
+        tie_parameter=message.tie_parameter if message.davidson else None,
+        log_likelihood=message.log_likelihood,
+        policies=[
+            PairwiseStrength(
+                name=p.name,
+                log_strength=p.log_strength,
+                standard_error=p.standard_error,
+                interval=interval_from_proto(_optional(p, "interval")),
+                rank=p.rank,
+                best_rank=p.best_rank,
+                worst_rank=p.worst_rank,
+            )
+            for p in message.policies
+        ],
+        kendall_estimated=_correlation(_optional(message, "kendall_estimated")),
+        kendall_reference=_correlation(_optional(message, "kendall_reference")),
+    )
+
+
+@dataclass(frozen=True)
 class EvaluationRun:
     run_id: str
     suite_name: str
@@ -278,10 +342,13 @@ class EvaluationRun:
     gates: list[GateResult]
     error: str
     models: list[ModelVersion]
+    # Present once every item has finished and the suite has at least two policies.
+    pairwise: Optional[PairwiseRanking] = None
 
 
 def run_from_proto(message: evaluation_pb2.EvaluationRun) -> EvaluationRun:
     metrics = _optional(message, "metrics")
+    pairwise = _optional(message, "pairwise")
     return EvaluationRun(
         run_id=message.run_id,
         suite_name=message.suite_name,
@@ -295,6 +362,7 @@ def run_from_proto(message: evaluation_pb2.EvaluationRun) -> EvaluationRun:
         gates=[GateResult(g.name, g.passed, g.detail) for g in message.gates],
         error=message.error,
         models=[model_from_proto(m) for m in message.models],
+        pairwise=None if pairwise is None else pairwise_from_proto(pairwise),
     )
 
 

@@ -9,8 +9,8 @@ use pelican_report::{
     ScatterPoint, Section, SuiteEntry, Table,
 };
 
-use crate::runs::pairwise::{PairwiseOutcome, PairwiseStats};
-use crate::runs::summary::{ReferenceSource, RunSummary};
+use crate::runs::pairwise::PairwiseOutcome;
+use crate::runs::summary::{ReferenceSource, RunStatistics, RunSummary};
 use crate::suite::ValidSuite;
 
 fn interval(i: Option<pelican_stats::Interval>) -> Option<Interval> {
@@ -218,7 +218,7 @@ pub fn run_report(summary: &RunSummary, suite: Option<&ValidSuite>) -> (Report, 
         format!("Ranking resolved: no neighbouring {level} Wilson intervals overlap.")
     });
     report = report.with_section(ranking);
-    report = report.with_section(pairwise_section(stats.pairwise.as_ref(), stats.complete));
+    report = report.with_section(pairwise_section(stats));
 
     // Per task.
     if stats.tasks.iter().any(|t| !t.is_empty())
@@ -389,10 +389,10 @@ pub fn run_report(summary: &RunSummary, suite: Option<&ValidSuite>) -> (Report, 
 pub const PAIRWISE_SECTION: &str = "Pairwise (Bradley-Terry) ranking";
 
 /// The Bradley-Terry ranking beside the success-rate ranking, with Kendall's tau-b between them.
-fn pairwise_section(pairwise: Option<&PairwiseStats>, complete: bool) -> Section {
+fn pairwise_section(stats: &RunStatistics) -> Section {
     let section = Section::new(PAIRWISE_SECTION);
-    let Some(pw) = pairwise else {
-        return section.text(if complete {
+    let Some(pw) = stats.pairwise.as_ref() else {
+        return section.text(if stats.complete {
             "The pairwise ranking needs at least two policies."
         } else {
             "The pairwise ranking is fitted once every item has finished."
@@ -400,7 +400,9 @@ fn pairwise_section(pairwise: Option<&PairwiseStats>, complete: bool) -> Section
     };
     let level = format!("{:.0}%", pw.confidence * 100.0);
     let mut section = section.text(format!(
-        "At every condition each pair of policies is judged on the evaluator's q: a win when          the difference exceeds the tie margin {}, a tie otherwise ({} judgements: {} decisive,          {} ties).",
+        "At every condition each pair of policies is judged on the evaluator's q: a win when \
+         the difference exceeds the tie margin {}, a tie otherwise ({} judgements: {} decisive, \
+         {} tied).",
         pw.tie_margin, pw.judgements, pw.decisive, pw.ties
     ));
     match &pw.outcome {
@@ -415,10 +417,16 @@ fn pairwise_section(pairwise: Option<&PairwiseStats>, complete: bool) -> Section
                 "SE",
                 &format!("Wald {level}"),
                 "rank range",
+                "estimated",
+                "est. rank",
+                "reference",
+                "ref. rank",
             ])
             .left(&[1])
             .with_caption(PAIRWISE_SECTION);
             for p in &r.policies {
+                let rates = stats.policies.iter().find(|s| s.name == p.name);
+                let rank = |r: Option<f64>| r.map_or(UNDEFINED.to_string(), |r| format!("{r}"));
                 t.push_row([
                     p.rank.to_string(),
                     p.name.clone(),
@@ -430,6 +438,10 @@ fn pairwise_section(pairwise: Option<&PairwiseStats>, complete: bool) -> Section
                     } else {
                         format!("{}–{}", p.best_rank, p.worst_rank)
                     },
+                    format::opt3(rates.and_then(|s| s.estimated_success_rate)),
+                    rank(rates.and_then(|s| s.estimated_rank)),
+                    format::opt3(rates.and_then(|s| s.reference_success_rate)),
+                    rank(rates.and_then(|s| s.reference_rank)),
                 ]);
             }
             section = section.table(t);
@@ -446,7 +458,10 @@ fn pairwise_section(pairwise: Option<&PairwiseStats>, complete: bool) -> Section
                 })
             };
             section = section.text(format!(
-                "Model: {model}, fitted by maximum likelihood; log-strengths sum to 0,                  intervals are Wald intervals at {level}. Kendall tau-b between the                  log-strengths and the estimated success rates: {}; and the reference success                  rates: {}.",
+                "Model: {model}, fitted by maximum likelihood; log-strengths sum to 0 and the \
+                 intervals are Wald intervals at {level}, with the ranks they allow. Kendall \
+                 tau-b between the log-strengths and the estimated success rates: {}; and the \
+                 reference success rates: {}.",
                 tau(r.kendall_estimated),
                 tau(r.kendall_reference)
             ));
