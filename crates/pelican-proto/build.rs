@@ -13,6 +13,7 @@ const PROTO_FILES: &[&str] = &[
     "pelican/v1/evaluator.proto",
     "pelican/v1/selection.proto",
     "pelican/v1/evaluation.proto",
+    "pelican/v1/imagination.proto",
 ];
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {

@@ -16,6 +16,9 @@ pub enum Component {
     Selection,
     /// Suite runs with durable storage.
     EvaluationRuns,
+    /// Imagination sessions on a backbone that cannot keep its state between chunks
+    /// (docs/ARCHITECTURE.md, "Imagination sessions").
+    ImaginationSessions,
 }
 
 impl Component {
@@ -26,6 +29,11 @@ impl Component {
             Component::Evaluator => "evaluator backend",
             Component::Selection => "Best-of-N selection engine",
             Component::EvaluationRuns => "evaluation-run engine and run store",
+            Component::ImaginationSessions => {
+                "an imagination session on this world-model backbone (the latent DiT's causal \
+                 KV cache is not yet kept between chunks; sessions run on the pixel-space \
+                 backbone `pixel_unet`, the embedded default)"
+            }
         }
     }
 }

@@ -37,6 +37,10 @@ pub enum EngineError {
         budget: String,
         retry_after_ms: u64,
     },
+    /// A long-lived call (an imagination session) reached one of its server-side limits and was
+    /// ended; the message names the limit.
+    #[error("{reason}")]
+    SessionLimit { reason: String },
     /// The client's deadline passed before the work finished.
     #[error("deadline exceeded during {stage}")]
     DeadlineExceeded { stage: String },

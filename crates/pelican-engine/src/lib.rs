@@ -16,6 +16,9 @@
 //!   evaluator, with an anytime budget; shared by selection and evaluation runs.
 //! - [`memory`]: the server-wide memory budget every rollout request is admitted against,
 //!   from a cost computed from its shapes before any work starts.
+//! - [`session`]: imagination sessions (report Sec. 4.8): a policy acts in the world model
+//!   chunk by chunk, the backbone's state kept between chunks, with the evaluator's scores
+//!   and the dense reward of the prefix so far; limits per session and per server.
 //! - [`selection`]: Best-of-N action selection (report Sec. 4.7): rules, anytime budget and
 //!   the content-addressed cache.
 //! - [`model_version`]: checkpoint identities (SHA-256 over files).
@@ -38,6 +41,7 @@ pub mod ranking;
 pub mod run_store;
 pub mod runs;
 pub mod selection;
+pub mod session;
 pub mod suite;
 pub mod validation;
 pub mod world_model;

@@ -27,6 +27,7 @@ mod tests {
             "Evaluator",
             "Selection",
             "Evaluation",
+            "Imagination",
         ] {
             assert!(set.contains(&service.to_string()), "missing {service}");
         }

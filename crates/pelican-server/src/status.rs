@@ -41,6 +41,7 @@ pub fn to_status(error: EngineError) -> Status {
             }
             status
         }
+        EngineError::SessionLimit { .. } => Status::resource_exhausted(message),
         EngineError::DeadlineExceeded { .. } | EngineError::BudgetExhausted { .. } => {
             Status::deadline_exceeded(message)
         }
@@ -113,6 +114,12 @@ mod tests {
                     reason: "run `r1` is already running".into(),
                 },
                 Code::FailedPrecondition,
+            ),
+            (
+                EngineError::SessionLimit {
+                    reason: "idle for longer than 60000 ms".into(),
+                },
+                Code::ResourceExhausted,
             ),
             (EngineError::Internal("bug".into()), Code::Internal),
         ];

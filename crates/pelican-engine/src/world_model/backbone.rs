@@ -56,6 +56,37 @@ pub struct RolloutJob {
     pub submitted: Instant,
 }
 
+/// What a session keeps of a backbone between chunks (docs/ARCHITECTURE.md, "Imagination
+/// sessions"), owned by the session and lent to the model thread for each chunk.
+#[derive(Debug)]
+pub enum SessionState {
+    /// The pixel model's last predicted frame at its work resolution.
+    Pixel(pelican_models::pixel::PixelState),
+}
+
+/// One chunk of a session, as a backbone runs it.
+#[derive(Debug)]
+pub struct SessionChunkJob {
+    /// The chunk's rows in the robot's URDF joint order, row 0 the state it starts from.
+    pub rows: Vec<Vec<f64>>,
+    pub robot: pelican_embodiment::Robot,
+    pub camera: pelican_embodiment::Camera,
+    /// Task id of the session's instruction.
+    pub task: u32,
+    pub seed: u64,
+    pub deadline: Option<Instant>,
+    pub cancel: Arc<AtomicBool>,
+    pub submitted: Instant,
+}
+
+/// The frames of one session chunk.
+#[derive(Debug, Clone)]
+pub struct ChunkFrames {
+    /// One predicted frame per row after row 0.
+    pub frames: Vec<RgbImage>,
+    pub timings: RolloutTimings,
+}
+
 /// A world-model network behind the shared queue. It runs on the model thread only, so it
 /// need not be `Sync`.
 pub trait WorldModelBackbone: Send + 'static {
@@ -72,6 +103,21 @@ pub trait WorldModelBackbone: Send + 'static {
         job: &RolloutJob,
         emit: &mut dyn FnMut(FinishedCandidate) -> Result<(), EngineError>,
     ) -> Result<(), EngineError>;
+
+    /// The state a session starts from, given its first frame (already checked against
+    /// [`ModelLimits`]). Backbones that cannot keep state between chunks refuse.
+    fn open_session(&self, _first_frame: &RgbImage) -> Result<SessionState, EngineError> {
+        Err(EngineError::NotImplemented(Component::ImaginationSessions))
+    }
+
+    /// Runs one chunk of a session from `state`, which moves to the chunk's last frame.
+    fn continue_session(
+        &self,
+        _state: &mut SessionState,
+        _job: &SessionChunkJob,
+    ) -> Result<ChunkFrames, EngineError> {
+        Err(EngineError::NotImplemented(Component::ImaginationSessions))
+    }
 }
 
 /// `config.json` key naming the backbone; absent means the latent DiT (every checkpoint

@@ -5,13 +5,16 @@
 //! "Backends"); its candidates stream back on a channel as they finish.
 
 use std::path::Path;
-use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use tokio::sync::{mpsc, watch};
 
-use super::backbone::{FinishedCandidate, RolloutJob, WorldModelBackbone, load_backbone};
+use super::backbone::{
+    ChunkFrames, FinishedCandidate, RolloutJob, SessionChunkJob, SessionState, WorldModelBackbone,
+    load_backbone,
+};
 use super::limits::ModelLimits;
 use super::request::ValidGenerateRollouts;
 use crate::backend::config::BackendConfig;
@@ -46,14 +49,36 @@ impl Default for WorldModelQueueConfig {
     }
 }
 
-/// One request on the worker's queue: the job and where its candidates go.
-struct RolloutWork {
-    job: RolloutJob,
-    out: mpsc::Sender<Result<FinishedCandidate, EngineError>>,
+/// One request on the worker's queue: a rollout job and where its candidates go, or one step
+/// of an imagination session (docs/ARCHITECTURE.md, "Imagination sessions").
+enum RolloutWork {
+    Rollout {
+        job: RolloutJob,
+        out: mpsc::Sender<Result<FinishedCandidate, EngineError>>,
+    },
+    /// A session's first frame -> its starting state.
+    OpenSession {
+        first_frame: image::RgbImage,
+        deadline: Option<Instant>,
+    },
+    /// One chunk; the state goes to the model thread and comes back with the frames.
+    SessionChunk {
+        job: SessionChunkJob,
+        state: Mutex<Option<SessionState>>,
+    },
+}
+
+/// What the model thread answers for one work item.
+#[derive(Debug)]
+enum WorkOutput {
+    /// The rollout's candidates went out on its channel.
+    Rollout,
+    Opened(SessionState),
+    Chunk(SessionState, ChunkFrames),
 }
 
 impl Work for RolloutWork {
-    type Output = ();
+    type Output = WorkOutput;
 
     fn cost(&self) -> usize {
         1
@@ -79,29 +104,64 @@ impl BatchBackend for BackboneBackend {
         &mut self,
         batch: &[&RolloutWork],
         stop: &dyn Fn() -> bool,
-    ) -> Vec<Result<(), EngineError>> {
-        batch
-            .iter()
-            .map(|work| {
+    ) -> Vec<Result<WorkOutput, EngineError>> {
+        batch.iter().map(|work| self.run_one(work, stop)).collect()
+    }
+}
+
+/// Every backbone starts only work whose deadline has not passed in the queue.
+fn check_queue_deadline(deadline: Option<Instant>) -> Result<(), EngineError> {
+    if deadline.is_some_and(|d| Instant::now() >= d) {
+        return Err(EngineError::DeadlineExceeded {
+            stage: "world-model queue".into(),
+        });
+    }
+    Ok(())
+}
+
+impl BackboneBackend {
+    fn run_one(
+        &mut self,
+        work: &RolloutWork,
+        stop: &dyn Fn() -> bool,
+    ) -> Result<WorkOutput, EngineError> {
+        match work {
+            RolloutWork::Rollout { job, out } => {
                 if stop() {
-                    work.job.cancel.store(true, Ordering::Relaxed);
+                    job.cancel.store(true, Ordering::Relaxed);
                 }
-                // Every backbone starts only work whose deadline has not passed in the queue.
-                if work.job.deadline.is_some_and(|d| Instant::now() >= d) {
-                    return Err(EngineError::DeadlineExceeded {
-                        stage: "world-model queue".into(),
-                    });
-                }
-                self.0.run(&work.job, &mut |candidate| {
-                    work.out.blocking_send(Ok(candidate)).map_err(|_| {
-                        work.job.cancel.store(true, Ordering::Relaxed);
+                check_queue_deadline(job.deadline)?;
+                self.0.run(job, &mut |candidate| {
+                    out.blocking_send(Ok(candidate)).map_err(|_| {
+                        job.cancel.store(true, Ordering::Relaxed);
                         EngineError::Cancelled {
                             stage: "rollout".into(),
                         }
                     })
-                })
-            })
-            .collect()
+                })?;
+                Ok(WorkOutput::Rollout)
+            }
+            RolloutWork::OpenSession {
+                first_frame,
+                deadline,
+            } => {
+                check_queue_deadline(*deadline)?;
+                Ok(WorkOutput::Opened(self.0.open_session(first_frame)?))
+            }
+            RolloutWork::SessionChunk { job, state } => {
+                if stop() {
+                    job.cancel.store(true, Ordering::Relaxed);
+                }
+                check_queue_deadline(job.deadline)?;
+                let mut state = state
+                    .lock()
+                    .map_err(|_| EngineError::Internal("session state lock poisoned".into()))?
+                    .take()
+                    .ok_or_else(|| EngineError::Internal("a session chunk without state".into()))?;
+                let frames = self.0.continue_session(&mut state, job)?;
+                Ok(WorkOutput::Chunk(state, frames))
+            }
+        }
     }
 }
 
@@ -134,6 +194,19 @@ impl RolloutStream {
                 "the world-model backend dropped a request without answering".into(),
             ))),
         }
+    }
+}
+
+fn unexpected_output() -> EngineError {
+    EngineError::Internal("the world-model backend answered another kind of work".into())
+}
+
+/// Sets a cancel flag when dropped.
+struct CancelOnDrop(Arc<AtomicBool>);
+
+impl Drop for CancelOnDrop {
+    fn drop(&mut self) {
+        self.0.store(true, Ordering::Relaxed);
     }
 }
 
@@ -205,6 +278,54 @@ impl WorldModelHandle {
         self.worker.health()
     }
 
+    /// What the loaded model accepts.
+    pub fn limits(&self) -> &ModelLimits {
+        &self.limits
+    }
+
+    /// The server-wide memory budget requests are admitted against, if any.
+    pub fn memory(&self) -> Option<&MemoryBudget> {
+        self.memory.as_ref()
+    }
+
+    /// A session's starting state from its first frame (checked against [`ModelLimits`] by
+    /// the caller), computed on the model thread.
+    pub async fn open_session(
+        &self,
+        first_frame: image::RgbImage,
+        deadline: Option<Instant>,
+    ) -> Result<SessionState, EngineError> {
+        let work = RolloutWork::OpenSession {
+            first_frame,
+            deadline,
+        };
+        match self.worker.submit(work, deadline).await?.output {
+            WorkOutput::Opened(state) => Ok(state),
+            WorkOutput::Rollout | WorkOutput::Chunk(..) => Err(unexpected_output()),
+        }
+    }
+
+    /// Runs one session chunk from `state` on the model thread; returns the moved state and
+    /// the chunk's frames. Dropping the future withdraws the chunk (and loses the state).
+    pub async fn continue_session(
+        &self,
+        state: SessionState,
+        job: SessionChunkJob,
+    ) -> Result<(SessionState, ChunkFrames), EngineError> {
+        let deadline = job.deadline;
+        let cancel = job.cancel.clone();
+        // Dropped with the future: the chunk stops between frames.
+        let _stop = CancelOnDrop(cancel);
+        let work = RolloutWork::SessionChunk {
+            job,
+            state: Mutex::new(Some(state)),
+        };
+        match self.worker.submit(work, deadline).await?.output {
+            WorkOutput::Chunk(state, frames) => Ok((state, frames)),
+            WorkOutput::Rollout | WorkOutput::Opened(_) => Err(unexpected_output()),
+        }
+    }
+
     /// Queues `request`; candidates arrive on the returned stream as they finish. Work stops
     /// at `deadline` or when the stream is dropped. The caller's tracing span goes with it
     /// onto the model thread.
@@ -223,7 +344,7 @@ impl WorldModelHandle {
         let reservation = self.worker.reserve()?;
         let (out, rx) = mpsc::channel(request.num_candidates() + 1);
         let cancel = Arc::new(AtomicBool::new(false));
-        let work = RolloutWork {
+        let work = RolloutWork::Rollout {
             job: RolloutJob {
                 request,
                 task,

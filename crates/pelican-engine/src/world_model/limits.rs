@@ -73,31 +73,76 @@ impl ModelLimits {
                     1 + 2 * r
                 )));
         }
-        let (w, h) = request.initial_frame.dimensions();
+        self.check_frame(
+            &FieldPath::root("initial_frame"),
+            request.initial_frame.dimensions(),
+        )?;
+        self.task(&FieldPath::root("instruction"), &request.instruction)
+    }
+
+    /// The frame size this model takes (`initial_frame` of a rollout or a session).
+    pub fn check_frame(
+        &self,
+        field: &FieldPath,
+        (w, h): (u32, u32),
+    ) -> Result<(), ValidationError> {
         if let Some(size) = self.frame_size
             && (w, h) != (size, size)
         {
-            return Err(FieldPath::root("initial_frame").error(format!(
+            return Err(field.error(format!(
                 "this world model takes {size}x{size} frames (a camera of that size), got {w}x{h}"
             )));
         }
         let s = self.spatial_factor as u32;
         if !w.is_multiple_of(s) || !h.is_multiple_of(s) {
-            return Err(FieldPath::root("initial_frame").error(format!(
+            return Err(field.error(format!(
                 "width and height must be multiples of {s} for the tokenizer, got {w}x{h}"
             )));
         }
+        Ok(())
+    }
+
+    /// The task id of `instruction` in the checkpoint's task table.
+    pub fn task(&self, field: &FieldPath, instruction: &str) -> Result<u32, ValidationError> {
         self.tasks
             .iter()
-            .position(|t| *t == request.instruction)
+            .position(|t| *t == instruction)
             .map(|i| i as u32)
             .ok_or_else(|| {
-                FieldPath::root("instruction").error(format!(
+                field.error(format!(
                     "must be one of the {} tasks this checkpoint was trained on: {:?}",
                     self.tasks.len(),
                     self.tasks
                 ))
             })
+    }
+
+    /// Working memory of an imagination session that may hold `max_frames` frames of
+    /// `w x h` in chunks of at most `chunk_rows` rows (docs/ARCHITECTURE.md, "Imagination
+    /// sessions"): the kept frames twice (the session's copy and the prefix handed to the
+    /// evaluator, bytes and f32 tensors), and one chunk's rollout as one candidate of
+    /// `chunk_rows` rows costs in [`ModelLimits::memory_cost`].
+    pub fn session_memory_cost(
+        &self,
+        (w, h): (u32, u32),
+        max_frames: usize,
+        chunk_rows: usize,
+    ) -> MemoryCost {
+        let pixels = u64::from(w) * u64::from(h);
+        let kept = 2 * max_frames as u64 * pixels * (RGB8 + RGB_F32);
+        let rows = chunk_rows as u64;
+        let per_pixel = 2 * (RGB8 + RGB_F32) + self.memory.bytes_per_pixel;
+        let tokens = rows * pixels / self.memory.pixels_per_token.max(1);
+        let attention = tokens * tokens * self.memory.bytes_per_token_pair;
+        let chunk = pixels * (RGB8 + RGB_F32) + rows * pixels * per_pixel + attention;
+        MemoryCost {
+            bytes: kept + chunk,
+            fields: "open.max_frames",
+            shapes: format!(
+                "a session of up to {max_frames} frames of {w}x{h} pixels (`camera`) in chunks \
+                 of up to {chunk_rows} rows"
+            ),
+        }
     }
 }
 

@@ -28,7 +28,8 @@ pub mod pixel;
 pub mod request;
 
 pub use backbone::{
-    FinishedCandidate, RolloutJob, RolloutTimings, WorldModelBackbone, load_backbone,
+    ChunkFrames, FinishedCandidate, RolloutJob, RolloutTimings, SessionChunkJob, SessionState,
+    WorldModelBackbone, load_backbone,
 };
 pub use dit::DitBackbone;
 pub use frames::{frames_to_tensor, tensor_to_frames};

@@ -17,7 +17,7 @@ use std::path::Path;
 use std::time::{Duration, Instant};
 
 use image::RgbImage;
-use pelican_embodiment::{ActionRows, Clamp, UNIFIED_DIM, render_action_video};
+use pelican_embodiment::{ActionRows, Camera, Clamp, Robot, UNIFIED_DIM, render_action_video};
 use pelican_models::pixel::{
     PixelCandidate, PixelRolloutOptions, PixelRolloutRequest, PixelWorldModel,
 };
@@ -25,7 +25,8 @@ use pelican_models::world_model::WorldModelError;
 
 use super::TASKS_FILE;
 use super::backbone::{
-    FinishedCandidate, RolloutJob, RolloutTimings, WorldModelBackbone, unavailable,
+    ChunkFrames, FinishedCandidate, RolloutJob, RolloutTimings, SessionChunkJob, SessionState,
+    WorldModelBackbone, unavailable,
 };
 use super::limits::{MemoryModel, ModelLimits};
 use crate::backend::config::BackendConfig;
@@ -97,6 +98,39 @@ impl PixelBackbone {
     }
 }
 
+/// One trajectory's action video (frames concatenated, u8) and unified joint rows (f32).
+fn render_and_pack(
+    robot: &Robot,
+    camera: &Camera,
+    rows: &[Vec<f64>],
+) -> Result<(Vec<u8>, Vec<f32>), EngineError> {
+    let frames = render_action_video(robot, camera, ActionRows::Native(rows), Clamp::Reject)
+        .map_err(|e| EngineError::Internal(format!("rendering validated rows: {e}")))?;
+    let video = frames
+        .iter()
+        .flat_map(|f| f.as_raw().iter().copied())
+        .collect();
+    let unified = robot
+        .mapping()
+        .pack(robot.model(), rows, Clamp::Reject)
+        .map_err(|e| EngineError::Internal(format!("packing validated rows: {e}")))?;
+    Ok((video, unified.iter().flatten().map(|&v| v as f32).collect()))
+}
+
+/// A pixel-model error of a validated request: the client's cancellation and deadline keep
+/// their meaning, anything else is a bug.
+fn model_error(error: WorldModelError) -> EngineError {
+    match error {
+        WorldModelError::Cancelled { .. } => EngineError::Cancelled {
+            stage: "rollout".into(),
+        },
+        WorldModelError::DeadlineExceeded { .. } => EngineError::DeadlineExceeded {
+            stage: "rollout".into(),
+        },
+        other => EngineError::Internal(format!("world model: {other}")),
+    }
+}
+
 impl WorldModelBackbone for PixelBackbone {
     fn name(&self) -> &'static str {
         "pixel"
@@ -121,25 +155,9 @@ impl WorldModelBackbone for PixelBackbone {
         let mut videos: Vec<Vec<u8>> = Vec::with_capacity(request.num_candidates());
         let mut joints: Vec<Vec<f32>> = Vec::with_capacity(request.num_candidates());
         for rows in request.candidate_rows() {
-            let frames = render_action_video(
-                request.robot(),
-                request.camera(),
-                ActionRows::Native(rows),
-                Clamp::Reject,
-            )
-            .map_err(|e| EngineError::Internal(format!("rendering validated rows: {e}")))?;
-            videos.push(
-                frames
-                    .iter()
-                    .flat_map(|f| f.as_raw().iter().copied())
-                    .collect(),
-            );
-            let unified = request
-                .robot()
-                .mapping()
-                .pack(request.robot().model(), rows, Clamp::Reject)
-                .map_err(|e| EngineError::Internal(format!("packing validated rows: {e}")))?;
-            joints.push(unified.iter().flatten().map(|&v| v as f32).collect());
+            let (video, unified) = render_and_pack(request.robot(), request.camera(), rows)?;
+            videos.push(video);
+            joints.push(unified);
         }
         let render = started.elapsed();
         let candidates: Vec<PixelCandidate<'_>> = videos
@@ -194,15 +212,59 @@ impl WorldModelBackbone for PixelBackbone {
         match (result, stopped_by_emit) {
             (Ok(()), _) => Ok(()),
             (Err(_), Some(e)) => Err(e),
-            (Err(WorldModelError::Cancelled { .. }), None) => Err(EngineError::Cancelled {
-                stage: "rollout".into(),
-            }),
-            (Err(WorldModelError::DeadlineExceeded { .. }), None) => {
-                Err(EngineError::DeadlineExceeded {
-                    stage: "rollout".into(),
-                })
-            }
-            (Err(other), None) => Err(EngineError::Internal(format!("world model: {other}"))),
+            (Err(other), None) => Err(model_error(other)),
         }
+    }
+
+    fn open_session(&self, first_frame: &RgbImage) -> Result<SessionState, EngineError> {
+        self.model
+            .session_state(first_frame.as_raw())
+            .map(SessionState::Pixel)
+            .map_err(model_error)
+    }
+
+    fn continue_session(
+        &self,
+        state: &mut SessionState,
+        job: &SessionChunkJob,
+    ) -> Result<ChunkFrames, EngineError> {
+        let queued = job.submitted.elapsed();
+        let SessionState::Pixel(state) = state;
+        let started = Instant::now();
+        let (video, joints) = render_and_pack(&job.robot, &job.camera, &job.rows)?;
+        let render = started.elapsed();
+        let options = PixelRolloutOptions {
+            max_batch: 1,
+            deadline: job.deadline,
+            cancel: Some(job.cancel.clone()),
+        };
+        let rollout_started = Instant::now();
+        let chunk = PixelCandidate {
+            action_video: &video,
+            joints: &joints,
+        };
+        let raw = self
+            .model
+            .continue_session(state, &chunk, job.rows.len(), job.task, &options)
+            .map_err(model_error)?;
+        let s = self.model.config().frame_size as u32;
+        let frames = raw
+            .into_iter()
+            .map(|raw| {
+                RgbImage::from_raw(s, s, raw).ok_or_else(|| {
+                    EngineError::Internal("a predicted frame has the wrong size".into())
+                })
+            })
+            .collect::<Result<Vec<_>, _>>()?;
+        Ok(ChunkFrames {
+            frames,
+            timings: RolloutTimings {
+                queued,
+                render,
+                encode: Duration::ZERO,
+                rollout: rollout_started.elapsed(),
+                decode: Duration::ZERO,
+            },
+        })
     }
 }

@@ -18,7 +18,7 @@ pub mod net;
 
 pub use config::{BACKBONE_TAG, PixelConfig};
 pub use model::{
-    PixelCandidate, PixelRollout, PixelRolloutOptions, PixelRolloutRequest, PixelWorldModel,
-    read_config,
+    PixelCandidate, PixelRollout, PixelRolloutOptions, PixelRolloutRequest, PixelState,
+    PixelWorldModel, read_config,
 };
 pub use net::PixelUnet;

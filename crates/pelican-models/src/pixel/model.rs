@@ -61,6 +61,20 @@ pub struct PixelRollout {
     pub frames: Vec<Vec<u8>>,
 }
 
+/// What a session keeps of the pixel model between chunks: the last predicted frame at the
+/// work resolution, exactly as the next step reads it (not the upsampled u8 frame).
+#[derive(Debug, Clone, PartialEq)]
+pub struct PixelState {
+    work: Vec<f32>,
+}
+
+impl PixelState {
+    /// Bytes held.
+    pub fn bytes(&self) -> usize {
+        self.work.len() * std::mem::size_of::<f32>()
+    }
+}
+
 /// The pixel-space world model, ready to serve.
 #[derive(Debug, Clone)]
 pub struct PixelWorldModel {
@@ -116,82 +130,166 @@ impl PixelWorldModel {
         emit: &mut dyn FnMut(PixelRollout) -> Result<()>,
     ) -> Result<()> {
         let cfg = self.net.config();
-        let (s, r, a, f) = (
-            cfg.frame_size,
-            cfg.work_size,
-            cfg.action_dim,
-            request.frames,
-        );
+        let (s, r, f) = (cfg.frame_size, cfg.work_size, request.frames);
         self.check(request)?;
-        let pool = cfg.pool();
         let mut first = Vec::with_capacity(r * r * 3);
-        pool_frame(request.first_frame, s, pool, &mut first);
-        let frame_bytes = s * s * 3;
+        pool_frame(request.first_frame, s, cfg.pool(), &mut first);
         let max_batch = options.max_batch.max(1);
-        let tasks_one = request.task;
         for (batch_index, batch) in request.candidates.chunks(max_batch).enumerate() {
             let b = batch.len();
-            // Pooled action videos of the batch: [b][F][r r 3].
-            let pooled: Vec<Vec<f32>> = batch
-                .iter()
-                .map(|c| {
-                    let mut out = Vec::with_capacity(f * r * r * 3);
-                    for t in 0..f {
-                        let frame = &c.action_video[t * frame_bytes..(t + 1) * frame_bytes];
-                        pool_frame(frame, s, pool, &mut out);
-                    }
-                    out
-                })
-                .collect();
-            let tasks = Tensor::from_vec(vec![tasks_one; b], b, &self.device)?;
             let mut current: Vec<Vec<f32>> = vec![first.clone(); b];
             let mut outputs: Vec<Vec<Vec<u8>>> = vec![vec![request.first_frame.to_vec()]; b];
-            for t in 1..f {
-                if let Some(cancel) = &options.cancel
-                    && cancel.load(Ordering::Relaxed)
-                {
-                    return Err(WorldModelError::Cancelled { steps_done: t - 1 });
-                }
-                if options.deadline.is_some_and(|d| Instant::now() >= d) {
-                    return Err(WorldModelError::DeadlineExceeded { steps_done: t - 1 });
-                }
-                let px = r * r * 3;
-                let mut inputs = Vec::with_capacity(b * r * r * IN_CHANNELS);
-                let mut joints = Vec::with_capacity(b * 3 * a);
-                for (k, c) in batch.iter().enumerate() {
-                    let prev_a = &pooled[k][(t - 1) * px..t * px];
-                    let cur_a = &pooled[k][t * px..(t + 1) * px];
-                    for p in 0..r * r {
-                        inputs.extend_from_slice(&current[k][p * 3..p * 3 + 3]);
-                        inputs.extend_from_slice(&prev_a[p * 3..p * 3 + 3]);
-                        inputs.extend_from_slice(&cur_a[p * 3..p * 3 + 3]);
-                    }
-                    joint_features(
-                        &c.joints[(t - 1) * a..t * a],
-                        &c.joints[t * a..(t + 1) * a],
-                        cfg.delta_scale as f32,
-                        &mut joints,
-                    );
-                }
-                let inputs = Tensor::from_vec(inputs, (b, r, r, IN_CHANNELS), &self.device)?;
-                let joints = Tensor::from_vec(joints, (b, 3 * a), &self.device)?;
-                let next = self
-                    .net
-                    .step(&inputs, &joints, &tasks)?
-                    .clamp(-1f32, 1f32)?
-                    .to_dtype(DType::F32)?
-                    .flatten_all()?
-                    .to_vec1::<f32>()?;
-                for k in 0..b {
-                    current[k].copy_from_slice(&next[k * px..(k + 1) * px]);
-                    outputs[k].push(upsample_to_u8(&current[k], r, s));
-                }
-            }
+            self.advance(batch, f, request.task, options, &mut current, &mut outputs)?;
             for (k, frames) in outputs.into_iter().enumerate() {
                 emit(PixelRollout {
                     index: batch_index * max_batch + k,
                     frames,
                 })?;
+            }
+        }
+        Ok(())
+    }
+
+    /// The state a session starts from: the first frame `[S, S, 3]` u8 pooled to the work
+    /// resolution (docs/ARCHITECTURE.md, "Imagination sessions").
+    pub fn session_state(&self, first_frame: &[u8]) -> Result<PixelState> {
+        let cfg = self.net.config();
+        let s = cfg.frame_size;
+        if first_frame.len() != s * s * 3 {
+            return Err(input_err(
+                "first_frame",
+                format!(
+                    "must be {s}x{s} RGB ({} bytes), got {} bytes",
+                    s * s * 3,
+                    first_frame.len()
+                ),
+            ));
+        }
+        let mut work = Vec::with_capacity(cfg.work_size * cfg.work_size * 3);
+        pool_frame(first_frame, s, cfg.pool(), &mut work);
+        Ok(PixelState { work })
+    }
+
+    /// Continues a session by one chunk: `chunk` holds `frames` rows (row 0 the last row of
+    /// the previous chunk, or the first frame's state), and the `frames - 1` new frames are
+    /// returned. `state` moves to the last new frame, so a session's frames equal one rollout
+    /// of its chunks concatenated (docs/ARCHITECTURE.md, "Imagination sessions").
+    pub fn continue_session(
+        &self,
+        state: &mut PixelState,
+        chunk: &PixelCandidate<'_>,
+        frames: usize,
+        task: u32,
+        options: &PixelRolloutOptions,
+    ) -> Result<Vec<Vec<u8>>> {
+        let cfg = self.net.config();
+        let (s, a) = (cfg.frame_size, cfg.action_dim);
+        if frames < 2 {
+            return Err(input_err("frames", format!("must be >= 2, got {frames}")));
+        }
+        if task as usize >= cfg.num_tasks {
+            return Err(input_err(
+                "task",
+                format!("must be < {}, got {task}", cfg.num_tasks),
+            ));
+        }
+        if chunk.action_video.len() != frames * s * s * 3 || chunk.joints.len() != frames * a {
+            return Err(input_err(
+                "chunk",
+                format!(
+                    "must hold {frames} action-video frames of {s}x{s} RGB and {frames} rows of {a}"
+                ),
+            ));
+        }
+        if state.work.len() != cfg.work_size * cfg.work_size * 3 {
+            return Err(input_err("state", "does not belong to this model"));
+        }
+        let mut current = vec![std::mem::take(&mut state.work)];
+        let mut outputs = vec![Vec::with_capacity(frames - 1)];
+        let result = self.advance(
+            std::slice::from_ref(chunk),
+            frames,
+            task,
+            options,
+            &mut current,
+            &mut outputs,
+        );
+        // A stopped chunk leaves the state where it was only when no step ran; the caller
+        // ends the session on any error.
+        state.work = current.pop().unwrap_or_default();
+        result?;
+        Ok(outputs.pop().unwrap_or_default())
+    }
+
+    /// Steps every candidate of one batch from `current` (each `[r, r, 3]` at the work
+    /// resolution) through frames `1..f`, appending each predicted frame (u8, frame size) to
+    /// `outputs` and leaving the last prediction in `current`.
+    fn advance(
+        &self,
+        batch: &[PixelCandidate<'_>],
+        f: usize,
+        task: u32,
+        options: &PixelRolloutOptions,
+        current: &mut [Vec<f32>],
+        outputs: &mut [Vec<Vec<u8>>],
+    ) -> Result<()> {
+        let cfg = self.net.config();
+        let (s, r, a) = (cfg.frame_size, cfg.work_size, cfg.action_dim);
+        let pool = cfg.pool();
+        let frame_bytes = s * s * 3;
+        let b = batch.len();
+        // Pooled action videos of the batch: [b][F][r r 3].
+        let pooled: Vec<Vec<f32>> = batch
+            .iter()
+            .map(|c| {
+                let mut out = Vec::with_capacity(f * r * r * 3);
+                for t in 0..f {
+                    let frame = &c.action_video[t * frame_bytes..(t + 1) * frame_bytes];
+                    pool_frame(frame, s, pool, &mut out);
+                }
+                out
+            })
+            .collect();
+        let tasks = Tensor::from_vec(vec![task; b], b, &self.device)?;
+        for t in 1..f {
+            if let Some(cancel) = &options.cancel
+                && cancel.load(Ordering::Relaxed)
+            {
+                return Err(WorldModelError::Cancelled { steps_done: t - 1 });
+            }
+            if options.deadline.is_some_and(|d| Instant::now() >= d) {
+                return Err(WorldModelError::DeadlineExceeded { steps_done: t - 1 });
+            }
+            let px = r * r * 3;
+            let mut inputs = Vec::with_capacity(b * r * r * IN_CHANNELS);
+            let mut joints = Vec::with_capacity(b * 3 * a);
+            for (k, c) in batch.iter().enumerate() {
+                let prev_a = &pooled[k][(t - 1) * px..t * px];
+                let cur_a = &pooled[k][t * px..(t + 1) * px];
+                for p in 0..r * r {
+                    inputs.extend_from_slice(&current[k][p * 3..p * 3 + 3]);
+                    inputs.extend_from_slice(&prev_a[p * 3..p * 3 + 3]);
+                    inputs.extend_from_slice(&cur_a[p * 3..p * 3 + 3]);
+                }
+                joint_features(
+                    &c.joints[(t - 1) * a..t * a],
+                    &c.joints[t * a..(t + 1) * a],
+                    cfg.delta_scale as f32,
+                    &mut joints,
+                );
+            }
+            let inputs = Tensor::from_vec(inputs, (b, r, r, IN_CHANNELS), &self.device)?;
+            let joints = Tensor::from_vec(joints, (b, 3 * a), &self.device)?;
+            let next = self
+                .net
+                .step(&inputs, &joints, &tasks)?
+                .clamp(-1f32, 1f32)?
+                .to_dtype(DType::F32)?
+                .flatten_all()?
+                .to_vec1::<f32>()?;
+            for k in 0..b {
+                current[k].copy_from_slice(&next[k * px..(k + 1) * px]);
+                outputs[k].push(upsample_to_u8(&current[k], r, s));
             }
         }
         Ok(())
