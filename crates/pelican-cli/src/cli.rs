@@ -104,6 +104,10 @@ pub struct EvalArgs {
     /// Fail the run (keeping its results) when it takes longer than this many seconds.
     #[arg(long, value_name = "SECONDS")]
     pub timeout: Option<f64>,
+    /// Device and precision of the in-process model backends (with --server, the server's own
+    /// `--device` / `--dtype` apply).
+    #[command(flatten)]
+    pub backend: BackendArgs,
 }
 
 #[derive(Debug, clap::Args)]
@@ -134,6 +138,9 @@ pub struct ImagineArgs {
     pub limit: Option<usize>,
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
+    /// Device and precision of the model backends.
+    #[command(flatten)]
+    pub backend: BackendArgs,
 }
 
 #[derive(Debug, clap::Args)]
@@ -167,6 +174,10 @@ pub struct DemoArgs {
     /// the bootstrap.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
+    /// Device and precision of the in-process server's model backends (with --server, the
+    /// server's own `--device` / `--dtype` apply).
+    #[command(flatten)]
+    pub backend: BackendArgs,
 }
 
 #[derive(Debug, Subcommand)]
@@ -244,6 +255,9 @@ pub struct EvaluatorForwardArgs {
     /// Output safetensors: `hidden` f32 [1,S,D] and `logits` f32 [1,S,V].
     #[arg(long)]
     pub out: PathBuf,
+    /// Device and precision of the model backends.
+    #[command(flatten)]
+    pub backend: BackendArgs,
 }
 
 #[derive(Debug, clap::Args)]
@@ -272,6 +286,9 @@ pub struct EvaluatorScoreArgs {
     /// Success threshold on q (default: evaluator config).
     #[arg(long)]
     pub tau_succ: Option<f64>,
+    /// Device and precision of the model backends.
+    #[command(flatten)]
+    pub backend: BackendArgs,
 }
 
 #[derive(Debug, clap::Args)]
@@ -347,12 +364,9 @@ pub struct ServeArgs {
     /// RESOURCE_EXHAUSTED with a retry hint.
     #[arg(long, env = "PELICAN_MEMORY_BUDGET", value_parser = pelican_engine::memory::parse_size)]
     pub memory_budget: Option<u64>,
-    /// Device of the model backends: `cpu`, `cuda:N` or `metal` (this build runs `cpu`).
-    #[arg(long, default_value = "cpu", env = "PELICAN_DEVICE")]
-    pub device: pelican_engine::backend::DeviceSpec,
-    /// Precision of the model backends: `f32`, `bf16` or `f16` (this build runs `f32`).
-    #[arg(long, default_value = "f32", env = "PELICAN_DTYPE")]
-    pub dtype: pelican_engine::backend::DTypeSpec,
+    /// Device and precision of the model backends.
+    #[command(flatten)]
+    pub backend: BackendArgs,
     /// Folder of the embedded default models (`world_model/`, `evaluator/`, optional
     /// `evaluator_lora/`), loaded for every model flag not given. Default: `./models/demo` when
     /// it exists, else the demo models of this source tree.
@@ -374,6 +388,36 @@ pub struct ServeArgs {
     /// the path exists). Default: --data-dir.
     #[arg(long, value_name = "DIR", env = "PELICAN_SUITE_ROOT")]
     pub suite_root: Option<PathBuf>,
+}
+
+/// `--device` / `--dtype`, one definition for every command that builds a model backend
+/// (docs/ARCHITECTURE.md, "Backends"). Unset, a training config's `device` / `dtype` keys
+/// apply, else `cpu` / `f32`.
+#[derive(Debug, Clone, Copy, Default, clap::Args)]
+pub struct BackendArgs {
+    /// Device of the model backends: `cpu`, `cuda:N` or `metal` (this build runs `cpu`).
+    /// Default `cpu`.
+    #[arg(long, value_name = "DEVICE", env = "PELICAN_DEVICE")]
+    pub device: Option<pelican_engine::backend::DeviceSpec>,
+    /// Precision of the model backends: `f32`, `bf16` or `f16` (this build runs `f32`).
+    /// Default `f32`.
+    #[arg(long, value_name = "DTYPE", env = "PELICAN_DTYPE")]
+    pub dtype: Option<pelican_engine::backend::DTypeSpec>,
+}
+
+impl BackendArgs {
+    /// The flags (or their environment variables) over `file`'s keys, over `cpu` / `f32`.
+    pub fn over(&self, file: &BackendArgs) -> pelican_engine::backend::BackendConfig {
+        pelican_engine::backend::BackendConfig {
+            device: self.device.or(file.device).unwrap_or_default(),
+            dtype: self.dtype.or(file.dtype).unwrap_or_default(),
+        }
+    }
+
+    /// The flags (or their environment variables), else `cpu` / `f32`.
+    pub fn config(&self) -> pelican_engine::backend::BackendConfig {
+        self.over(&BackendArgs::default())
+    }
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
@@ -520,6 +564,9 @@ pub struct RolloutArgs {
     /// Frames per second of the GIF.
     #[arg(long, default_value_t = 10.0)]
     pub fps: f64,
+    /// Device and precision of the model backends.
+    #[command(flatten)]
+    pub backend: BackendArgs,
 }
 
 #[derive(Debug, Subcommand)]
@@ -574,9 +621,13 @@ pub struct TrainEvaluatorArgs {
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
     /// JSON training settings (any fields of the trainer config, e.g. {"model": {..},
-    /// "invalid_rate": 0.25}); the flags above override it.
+    /// "invalid_rate": 0.25}); the flags above override it. Its `device` / `dtype` keys
+    /// (strings, as the flags) apply when the flags are not given.
     #[arg(long)]
     pub config: Option<PathBuf>,
+    /// Device and precision of the training (training runs in `f32`).
+    #[command(flatten)]
+    pub backend: BackendArgs,
 }
 
 #[derive(Debug, clap::Args)]
@@ -602,4 +653,8 @@ pub struct TrainWorldModelArgs {
     /// Output folder: one checkpoint folder per stage (`<i>_<stage>/`).
     #[arg(long)]
     pub out: PathBuf,
+    /// Device and precision of the training (training runs in `f32`); the config's `device` /
+    /// `dtype` keys (strings, as the flags) apply when the flags are not given.
+    #[command(flatten)]
+    pub backend: BackendArgs,
 }

@@ -7,12 +7,15 @@
 //!   DiT of Sec. 3, its video tokenizers and fused ops.
 //! - `pixel` (feature `world-model`): the pixel-space convolutional world model, the
 //!   second backbone behind the same world-model interface.
+//! - `mmap`: memory-mapped reading of safetensors model files.
 //!
 //! Inference only: everything that changes weights (trainers, optimisers, EMA, saving
 //! checkpoints, data pipelines) is `pelican-train` (docs/ARCHITECTURE.md, "Crates").
 
 #[cfg(feature = "evaluator")]
 pub mod evaluator;
+
+pub mod mmap;
 
 #[cfg(feature = "world-model")]
 pub mod ops;

@@ -490,6 +490,17 @@ pub fn train_pixel_world_model(
     out: &Path,
     progress: &mut dyn FnMut(&PixelProgress) -> bool,
 ) -> Result<PixelTrainSummary> {
+    train_pixel_world_model_on(cfg, data, out, &Device::Cpu, progress)
+}
+
+/// [`train_pixel_world_model`] on `device` (docs/ARCHITECTURE.md, "Backends").
+pub fn train_pixel_world_model_on(
+    cfg: &PixelTrainConfig,
+    data: &PixelEpisodes,
+    out: &Path,
+    device: &Device,
+    progress: &mut dyn FnMut(&PixelProgress) -> bool,
+) -> Result<PixelTrainSummary> {
     cfg.validate()?;
     if data.is_empty() || data.frames < 2 {
         return Err(WorldModelError::Input {
@@ -517,7 +528,7 @@ pub fn train_pixel_world_model(
         });
     }
     std::fs::create_dir_all(out).map_err(|source| io(out, source))?;
-    let device = Device::Cpu;
+    let device = device.clone();
     let (varmap, net) = init_network(&cfg.model, cfg.seed, &device)?;
     let mut vars: Vec<(String, Var)> = varmap
         .data()

@@ -55,6 +55,8 @@ pub fn run(args: EvalArgs) -> Result<(), CliError> {
 
 /// Model folders from the flags, the demo models filling the ones not given.
 fn load_backends(args: &EvalArgs) -> Result<RunBackends, CliError> {
+    let backend = args.backend.config();
+    super::backend::check(&backend, pelican_engine::components::Component::WorldModel)?;
     let defaults = (!args.no_default_models)
         .then(|| super::demo_models::DemoModels::find(args.models.as_deref()))
         .flatten();
@@ -89,11 +91,17 @@ fn load_backends(args: &EvalArgs) -> Result<RunBackends, CliError> {
     Ok(RunBackends {
         world_model: Some(WorldModelHandle::load(
             &world_model_dir,
-            &WorldModelQueueConfig::default(),
+            &WorldModelQueueConfig {
+                backend,
+                ..WorldModelQueueConfig::default()
+            },
         )?),
         evaluator: Some(EvaluatorHandle::load(
             &evaluator_paths,
-            &EvaluatorQueueConfig::default(),
+            &EvaluatorQueueConfig {
+                backend,
+                ..EvaluatorQueueConfig::default()
+            },
         )?),
         embodiments: Some(embodiments),
     })

@@ -2,7 +2,7 @@
 
 use std::path::{Path, PathBuf};
 
-use candle_core::{DType, Device};
+use pelican_engine::components::Component;
 use pelican_engine::evaluator::{
     EvaluatorHandle, EvaluatorPaths, EvaluatorQueueConfig, ScoreInput, ValidScoreRollouts,
 };
@@ -19,13 +19,14 @@ pub fn run(command: EvaluatorCommand) -> Result<(), CliError> {
 }
 
 fn forward(args: EvaluatorForwardArgs) -> Result<(), CliError> {
+    let (device, dtype) = args.backend.config().resolve(Component::Evaluator)?;
     let summary = forward_io::forward_files(
         &args.model,
         args.adapter.as_deref(),
         &args.inputs,
         &args.out,
-        DType::F32,
-        &Device::Cpu,
+        dtype,
+        &device,
     )
     .map_err(|e| CliError::Model(e.to_string()))?;
     let patched = summary.lora.as_ref().map(|l| format!("{l:?}"));
@@ -88,6 +89,7 @@ fn read_frames(dir: &Path) -> Result<Vec<RgbFrame>, CliError> {
 }
 
 fn score(args: EvaluatorScoreArgs) -> Result<(), CliError> {
+    super::backend::check(&args.backend.config(), Component::Evaluator)?;
     let frames = read_frames(&args.frames)?;
     let checklist = args
         .checklist
@@ -111,7 +113,7 @@ fn score(args: EvaluatorScoreArgs) -> Result<(), CliError> {
         &EvaluatorQueueConfig {
             capacity: 1,
             max_batch: 1,
-            ..Default::default()
+            backend: args.backend.config(),
         },
     )?;
     let runtime = tokio::runtime::Builder::new_current_thread()

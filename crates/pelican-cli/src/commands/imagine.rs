@@ -29,6 +29,10 @@ fn model(e: impl std::fmt::Display) -> CliError {
 }
 
 pub fn run(args: ImagineArgs) -> Result<(), CliError> {
+    super::backend::check(
+        &args.backend.config(),
+        pelican_engine::components::Component::WorldModel,
+    )?;
     let mut manifest = pelican_data::read_manifest(&args.episodes)?;
     let manifest_path = args.episodes.join(pelican_data::episodes::MANIFEST_FILE);
     let instruction = manifest.task.instruction.clone();
@@ -59,7 +63,13 @@ pub fn run(args: ImagineArgs) -> Result<(), CliError> {
     let dof = joints.dims()[2];
 
     let embodiments = Embodiments::load(&super::embodiment::robots_dir(None))?;
-    let handle = WorldModelHandle::load(&args.world_model, &WorldModelQueueConfig::default())?;
+    let handle = WorldModelHandle::load(
+        &args.world_model,
+        &WorldModelQueueConfig {
+            backend: args.backend.config(),
+            ..WorldModelQueueConfig::default()
+        },
+    )?;
     let runtime = tokio::runtime::Builder::new_current_thread()
         .enable_all()
         .build()

@@ -1,5 +1,6 @@
 //! One module per subcommand.
 
+mod backend;
 mod calibrate;
 mod demo;
 mod demo_models;

@@ -59,6 +59,10 @@ fn io_error(path: &Path) -> impl FnOnce(std::io::Error) -> CliError + '_ {
 }
 
 pub fn run(args: RolloutArgs) -> Result<(), CliError> {
+    super::backend::check(
+        &args.backend.config(),
+        pelican_engine::components::Component::WorldModel,
+    )?;
     let embodiments = Embodiments::load(&super::embodiment::robots_dir(args.robots.as_deref()))?;
     let frame = image::open(&args.frame)
         .map_err(|e| CliError::Input {
@@ -100,7 +104,13 @@ pub fn run(args: RolloutArgs) -> Result<(), CliError> {
         },
     )?;
     let several = request.num_candidates() > 1;
-    let handle = WorldModelHandle::load(&args.model, &WorldModelQueueConfig::default())?;
+    let handle = WorldModelHandle::load(
+        &args.model,
+        &WorldModelQueueConfig {
+            backend: args.backend.config(),
+            ..WorldModelQueueConfig::default()
+        },
+    )?;
     let runtime = tokio::runtime::Builder::new_current_thread()
         .build()
         .map_err(CliError::Runtime)?;

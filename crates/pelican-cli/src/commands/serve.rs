@@ -70,7 +70,11 @@ fn tls_config(args: &ServeArgs) -> Result<Option<pelican_server::tls::TlsConfig>
 
 /// The embedded default models with the bundled robot registry and default queue settings;
 /// an error naming the folder and how to make it when a model is missing.
-pub fn default_backends(models: Option<&std::path::Path>) -> Result<Backends, CliError> {
+pub fn default_backends(
+    models: Option<&std::path::Path>,
+    backend: pelican_engine::backend::BackendConfig,
+) -> Result<Backends, CliError> {
+    super::backend::check(&backend, pelican_engine::components::Component::WorldModel)?;
     let demo = super::demo_models::DemoModels::find(models);
     let missing = |what: &str| CliError::Input {
         path: models
@@ -90,14 +94,20 @@ pub fn default_backends(models: Option<&std::path::Path>) -> Result<Backends, Cl
     Ok(Backends {
         evaluator: Some(EvaluatorHandle::load(
             &evaluator,
-            &EvaluatorQueueConfig::default(),
+            &EvaluatorQueueConfig {
+                backend,
+                ..EvaluatorQueueConfig::default()
+            },
         )?),
         embodiments: Some(pelican_engine::embodiment::Embodiments::load(
             &super::embodiment::robots_dir(None),
         )?),
         world_model: Some(WorldModelHandle::load(
             &world_model,
-            &WorldModelQueueConfig::default(),
+            &WorldModelQueueConfig {
+                backend,
+                ..WorldModelQueueConfig::default()
+            },
         )?),
     })
 }
@@ -105,6 +115,10 @@ pub fn default_backends(models: Option<&std::path::Path>) -> Result<Backends, Cl
 /// Loads the model backends named on the command line; the embedded default models fill in
 /// every model flag not given (unless `--no-default-models`).
 fn load_backends(args: &ServeArgs) -> Result<Backends, CliError> {
+    super::backend::check(
+        &backend_config(args),
+        pelican_engine::components::Component::WorldModel,
+    )?;
     let defaults = (!args.no_default_models)
         .then(|| super::demo_models::DemoModels::find(args.models.as_deref()))
         .flatten();
@@ -172,10 +186,7 @@ fn init_logging(format: LogFormat) {
 
 /// The device and dtype every backend of this server runs on.
 fn backend_config(args: &ServeArgs) -> pelican_engine::backend::BackendConfig {
-    pelican_engine::backend::BackendConfig {
-        device: args.device,
-        dtype: args.dtype,
-    }
+    args.backend.config()
 }
 
 /// The server-wide memory budget: `--memory-budget`, or a quarter of this machine's memory.

@@ -6,7 +6,7 @@
 //! scratch, stage lora on a frozen base) on episode folders, with a progress bar, resumable,
 //! ending with a JSON summary whose validation metrics come from `pelican_stats`.
 
-use candle_core::Device;
+use pelican_engine::components::Component;
 use pelican_models::world_model::{DitConfig, TextSource};
 use pelican_train::evaluator::{
     EpisodeSet, EvaluatorStage, EvaluatorTrainConfig, EvaluatorTrainer, TrainError,
@@ -30,18 +30,24 @@ fn world_model(args: TrainWorldModelArgs) -> Result<(), CliError> {
         path: args.config.clone(),
         source,
     })?;
-    let value: serde_json::Value = serde_json::from_str(&text).map_err(|e| CliError::Input {
+    let mut value: serde_json::Value =
+        serde_json::from_str(&text).map_err(|e| CliError::Input {
+            path: args.config.clone(),
+            reason: format!("malformed JSON: {e}"),
+        })?;
+    let keys = super::backend::take_config_keys(&mut value).map_err(|reason| CliError::Input {
         path: args.config.clone(),
-        reason: format!("malformed JSON: {e}"),
+        reason,
     })?;
+    // Before the episodes are read or encoded: a device this build lacks fails at once.
+    let device = super::backend::training_device(&args.backend.over(&keys), Component::WorldModel)?;
     if super::train_pixel::is_pixel_config(&value) {
-        return super::train_pixel::run(&args, &value);
+        return super::train_pixel::run(&args, &value, &device);
     }
-    let mut spec = parse_spec(&text).map_err(|reason| CliError::Input {
+    let mut spec = parse_spec(&value.to_string()).map_err(|reason| CliError::Input {
         path: args.config.clone(),
         reason: format!("expected a training spec {{\"model\":..,\"stages\":[..]}}: {reason}"),
     })?;
-    let device = Device::Cpu;
     let (data_path, prepared) = match &args.data {
         Some(path) => (path.clone(), None),
         None => {
@@ -176,19 +182,31 @@ fn evaluator(args: TrainEvaluatorArgs) -> Result<(), CliError> {
         EvaluatorStageArg::Full => EvaluatorStage::Full,
         EvaluatorStageArg::Lora => EvaluatorStage::Lora,
     };
-    let mut cfg = match &args.config {
+    let (mut cfg, keys) = match &args.config {
         Some(path) => {
             let text = std::fs::read_to_string(path).map_err(|source| CliError::Read {
                 path: path.clone(),
                 source,
             })?;
-            evaluator_settings(stage, Some(&text)).map_err(|e| CliError::Input {
+            let input = |reason: String| CliError::Input {
                 path: path.clone(),
-                reason: format!("expected evaluator training settings: {e}"),
-            })?
+                reason: format!("expected evaluator training settings: {reason}"),
+            };
+            let mut value: serde_json::Value =
+                serde_json::from_str(&text).map_err(|e| input(e.to_string()))?;
+            let keys = super::backend::take_config_keys(&mut value).map_err(input)?;
+            (
+                evaluator_settings(stage, Some(&value.to_string())).map_err(input)?,
+                keys,
+            )
         }
-        None => evaluator_settings(stage, None).map_err(CliError::Model)?,
+        None => (
+            evaluator_settings(stage, None).map_err(CliError::Model)?,
+            crate::cli::BackendArgs::default(),
+        ),
     };
+    // Before the episodes are read: a device this build lacks fails at once.
+    let device = super::backend::training_device(&args.backend.over(&keys), Component::Evaluator)?;
     cfg.stage = stage;
     cfg.seed = args.seed;
     if let Some(steps) = args.steps {
@@ -213,8 +231,9 @@ fn evaluator(args: TrainEvaluatorArgs) -> Result<(), CliError> {
     let train = load(&args.data)?;
     let val = load(&args.val_data)?;
     let model_err = |e: TrainError| CliError::Model(e.to_string());
-    let mut trainer = EvaluatorTrainer::new(cfg, &args.out, args.base.as_deref(), train, val)
-        .map_err(model_err)?;
+    let mut trainer =
+        EvaluatorTrainer::new_on(cfg, &args.out, args.base.as_deref(), train, val, &device)
+            .map_err(model_err)?;
     let start_step = trainer.step_count();
     let total = trainer.config().steps;
     let bar = indicatif::ProgressBar::new(total);

@@ -7,9 +7,10 @@
 use std::path::Path;
 use std::time::{Duration, Instant};
 
+use candle_core::Device;
 use pelican_models::pixel::PixelConfig;
 use pelican_sim::dataset::EpisodeDataset;
-use pelican_train::pixel::{PixelEpisodes, PixelTrainConfig, train_pixel_world_model};
+use pelican_train::pixel::{PixelEpisodes, PixelTrainConfig, train_pixel_world_model_on};
 
 use crate::cli::TrainWorldModelArgs;
 use crate::error::CliError;
@@ -53,7 +54,11 @@ fn input(path: &Path, reason: impl std::fmt::Display) -> CliError {
     }
 }
 
-pub fn run(args: &TrainWorldModelArgs, value: &serde_json::Value) -> Result<(), CliError> {
+pub fn run(
+    args: &TrainWorldModelArgs,
+    value: &serde_json::Value,
+    device: &Device,
+) -> Result<(), CliError> {
     if args.episodes.is_empty() {
         return Err(input(
             &args.config,
@@ -118,7 +123,7 @@ pub fn run(args: &TrainWorldModelArgs, value: &serde_json::Value) -> Result<(), 
         args.out.display()
     );
     let mut last_line = Instant::now();
-    let summary = train_pixel_world_model(&cfg, &data, &args.out, &mut |p| {
+    let summary = train_pixel_world_model_on(&cfg, &data, &args.out, device, &mut |p| {
         if last_line.elapsed() >= PROGRESS_EVERY || p.step == p.steps {
             eprintln!(
                 "step {}/{} loss {:.5} lr {:.2e} grad norm {:.3} ({:.0} s)",

@@ -87,7 +87,7 @@ impl LoraAdapter {
                 ),
             });
         }
-        let tensors = candle_core::safetensors::load(&weights_path, &Device::Cpu).map_err(|e| {
+        let tensors = crate::mmap::load_mmaped(&weights_path, &Device::Cpu).map_err(|e| {
             EvaluatorError::Weight {
                 name: weights_path.display().to_string(),
                 reason: e.to_string(),

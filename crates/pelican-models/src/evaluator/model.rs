@@ -77,11 +77,9 @@ pub fn read_checkpoint(dir: &Path) -> Result<HashMap<String, Tensor>, EvaluatorE
     };
     let mut all = HashMap::new();
     for f in files {
-        let t = candle_core::safetensors::load(&f, &Device::Cpu).map_err(|e| {
-            EvaluatorError::Weight {
-                name: f.display().to_string(),
-                reason: e.to_string(),
-            }
+        let t = crate::mmap::load_mmaped(&f, &Device::Cpu).map_err(|e| EvaluatorError::Weight {
+            name: f.display().to_string(),
+            reason: e.to_string(),
         })?;
         all.extend(t);
     }

@@ -110,8 +110,8 @@ impl ModelParams {
             let a: Vec<f32> = (0..rank * inp)
                 .map(|_| rng.random_range(-bound..bound) as f32)
                 .collect();
-            let a = Var::from_vec(a, (rank, inp), &Device::Cpu)?;
-            let b = Var::zeros((out, rank), DType::F32, &Device::Cpu)?;
+            let a = Var::from_vec(a, (rank, inp), w.device())?;
+            let b = Var::zeros((out, rank), DType::F32, w.device())?;
             modules.insert(m, (a, b));
         }
         Ok(Self::Lora {
@@ -154,6 +154,11 @@ impl ModelParams {
 
     /// See [`Self::weights`].
     pub fn weights_with(&self, track: bool) -> Result<Weights> {
+        let device = self
+            .vars()
+            .values()
+            .next()
+            .map_or(Device::Cpu, |v| v.device().clone());
         let take = |v: &Var| {
             if track {
                 v.as_tensor().clone()
@@ -178,7 +183,7 @@ impl ModelParams {
                 map
             }
         };
-        Ok(Weights::new(map, DType::F32, &Device::Cpu)?)
+        Ok(Weights::new(map, DType::F32, &device)?)
     }
 
     /// Full: `model.safetensors` (transformers names). LoRA: `adapter_config.json` and
@@ -226,7 +231,7 @@ impl ModelParams {
                     format!("{name} has shape {:?}, expected {:?}", t.dims(), var.dims()),
                 ));
             }
-            var.set(&t.to_dtype(DType::F32)?)?;
+            var.set(&t.to_dtype(DType::F32)?.to_device(var.device())?)?;
         }
         Ok(())
     }
@@ -294,8 +299,8 @@ const HEAD_SHAPES: [(&str, usize); 3] = [
 ];
 
 impl HeadVars {
-    /// Fresh heads: weights ~ N(0, std), biases 0.
-    pub fn init(hidden: usize, std: f64, seed: u64) -> Result<Self> {
+    /// Fresh heads on `device`: weights ~ N(0, std), biases 0.
+    pub fn init(hidden: usize, std: f64, seed: u64, device: &Device) -> Result<Self> {
         let mut vars = BTreeMap::new();
         for (name, outputs) in HEAD_SHAPES {
             let w = normal(
@@ -305,18 +310,18 @@ impl HeadVars {
             );
             vars.insert(
                 format!("{name}.weight"),
-                Var::from_vec(w, (outputs, hidden), &Device::Cpu)?,
+                Var::from_vec(w, (outputs, hidden), device)?,
             );
             vars.insert(
                 format!("{name}.bias"),
-                Var::zeros(outputs, DType::F32, &Device::Cpu)?,
+                Var::zeros(outputs, DType::F32, device)?,
             );
         }
         Ok(Self { hidden, vars })
     }
 
     /// Heads saved by [`EvaluatorHeads::save`] in `dir` (checked by its loader first).
-    pub fn load(dir: &Path, hidden: usize) -> Result<Self> {
+    pub fn load(dir: &Path, hidden: usize, device: &Device) -> Result<Self> {
         let heads = EvaluatorHeads::load(dir)?;
         if heads.hidden_size() != hidden {
             return Err(config_err(
@@ -328,7 +333,7 @@ impl HeadVars {
                 ),
             ));
         }
-        let h = Self::init(hidden, 1.0, 0)?;
+        let h = Self::init(hidden, 1.0, 0, device)?;
         h.load_values(dir)?;
         Ok(h)
     }
@@ -341,7 +346,10 @@ impl HeadVars {
             let t = saved
                 .get(name)
                 .ok_or_else(|| ckpt_err(&path, format!("missing {name}")))?;
-            let t = t.to_dtype(DType::F32)?.reshape(var.dims())?;
+            let t = t
+                .to_dtype(DType::F32)?
+                .reshape(var.dims())?
+                .to_device(var.device())?;
             var.set(&t)?;
         }
         Ok(())

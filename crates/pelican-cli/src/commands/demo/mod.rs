@@ -142,7 +142,8 @@ async fn run_async(args: DemoArgs) -> Result<(), CliError> {
     let (channel, server) = match &args.server {
         Some(addr) => (connect(addr).await?, None),
         None => {
-            let (addr, server) = start_server(args.models.as_deref()).await?;
+            let (addr, server) =
+                start_server(args.models.as_deref(), args.backend.config()).await?;
             (connect(&format!("http://{addr}")).await?, Some(server))
         }
     };
@@ -394,8 +395,9 @@ type ServerTask = (
 /// The server on the demo models, in-process on an ephemeral loopback port.
 async fn start_server(
     models: Option<&Path>,
+    backend: pelican_engine::backend::BackendConfig,
 ) -> Result<(std::net::SocketAddr, ServerTask), CliError> {
-    let backends = super::serve::default_backends(models)?;
+    let backends = super::serve::default_backends(models, backend)?;
     let listener = tokio::net::TcpListener::bind("127.0.0.1:0")
         .await
         .map_err(|source| CliError::Bind {

@@ -160,6 +160,19 @@ impl EvaluatorTrainer {
         train_sets: Vec<EpisodeSet>,
         val_sets: Vec<EpisodeSet>,
     ) -> Result<Self> {
+        Self::new_on(cfg, out, base, train_sets, val_sets, &Device::Cpu)
+    }
+
+    /// [`Self::new`] with the model, adapter and heads on `device` (docs/ARCHITECTURE.md,
+    /// "Backends").
+    pub fn new_on(
+        cfg: EvaluatorTrainConfig,
+        out: &Path,
+        base: Option<&Path>,
+        train_sets: Vec<EpisodeSet>,
+        val_sets: Vec<EpisodeSet>,
+        device: &Device,
+    ) -> Result<Self> {
         cfg.validate()?;
         if train_sets.iter().all(EpisodeSet::is_empty) {
             return Err(config_err("data", "the training datasets hold no episodes"));
@@ -212,10 +225,14 @@ impl EvaluatorTrainer {
                     ));
                 }
                 let processor = Qwen3VlProcessor::load(out)?;
-                let weights = init_weights(&model_cfg, hidden_std, cfg.seed, &Device::Cpu)?;
+                let weights = init_weights(&model_cfg, hidden_std, cfg.seed, device)?;
                 let params = ModelParams::full(weights)?;
-                let heads =
-                    HeadVars::init(model_cfg.text.hidden_size, hidden_std, cfg.seed ^ 0x4EAD)?;
+                let heads = HeadVars::init(
+                    model_cfg.text.hidden_size,
+                    hidden_std,
+                    cfg.seed ^ 0x4EAD,
+                    device,
+                )?;
                 (model_cfg, processor, eval_cfg, params, heads)
             }
             EvaluatorStage::Lora => {
@@ -233,7 +250,10 @@ impl EvaluatorTrainer {
                 } else {
                     EvaluatorConfig::default()
                 };
-                let weights = read_checkpoint(base)?;
+                let weights = read_checkpoint(base)?
+                    .into_iter()
+                    .map(|(k, t)| Ok((k, t.to_device(device)?)))
+                    .collect::<Result<_>>()?;
                 let params = ModelParams::lora(
                     weights,
                     &model_cfg,
@@ -243,9 +263,9 @@ impl EvaluatorTrainer {
                 )?;
                 let hidden = model_cfg.text.hidden_size;
                 let heads = if base.join("heads.json").is_file() {
-                    HeadVars::load(base, hidden)?
+                    HeadVars::load(base, hidden, device)?
                 } else {
-                    HeadVars::init(hidden, hidden_std, cfg.seed ^ 0x4EAD)?
+                    HeadVars::init(hidden, hidden_std, cfg.seed ^ 0x4EAD, device)?
                 };
                 (model_cfg, processor, eval_cfg, params, heads)
             }
