@@ -5,7 +5,7 @@
 //! evaluator can score the prefix so far, and the dense reward over the scored prefixes comes
 //! with it (`pelican_stats::reward::dense_return`).
 //!
-//! Limits: per server the open sessions ([`SessionLimits::max_open`], overloaded beyond it);
+//! Limits: per server the open sessions ([`SessionConfig::open`], overloaded beyond it);
 //! per session the chunks, the frames (the first included, at most the evaluator's longest
 //! video so every prefix can be scored), the rows per chunk and the working memory, admitted
 //! against the server's memory budget on open for the session's whole frame limit and held
@@ -49,11 +49,54 @@ pub const CONTINUATION_TOLERANCE: f64 = 1e-6;
 /// Retry hint when every session place is taken.
 const RETRY_AFTER_MS: u64 = 1000;
 
+/// A server's open sessions and their limit. Cheap to clone; clones share the count (whoever
+/// holds one can watch it), as clones of a `MemoryBudget` share the budget.
+#[derive(Debug, Clone)]
+pub struct OpenSessions {
+    places: Arc<Semaphore>,
+    max: usize,
+}
+
+impl OpenSessions {
+    /// At most `max` sessions open at once.
+    pub fn new(max: usize) -> Self {
+        Self {
+            places: Arc::new(Semaphore::new(max)),
+            max,
+        }
+    }
+
+    /// Sessions open now.
+    pub fn count(&self) -> usize {
+        self.max - self.places.available_permits()
+    }
+
+    /// Most sessions open at once.
+    pub fn max(&self) -> usize {
+        self.max
+    }
+
+    fn take(&self) -> Result<OwnedSemaphorePermit, EngineError> {
+        let place = self.places.clone().try_acquire_owned().map_err(|_| {
+            EngineError::Overloaded {
+                what: "open imagination sessions (the server's limit)".into(),
+                limit: self.max,
+                retry_after_ms: RETRY_AFTER_MS,
+            }
+        })?;
+        metrics::gauge!(OPEN_SESSIONS).set(self.count() as f64);
+        Ok(place)
+    }
+}
+
+/// Gauge of the sessions open now.
+pub const OPEN_SESSIONS: &str = "pelican_sessions_open";
+
 /// The limits sessions run under.
-#[derive(Debug, Clone, PartialEq)]
-pub struct SessionLimits {
-    /// Sessions open at once on the server.
-    pub max_open: usize,
+#[derive(Debug, Clone)]
+pub struct SessionConfig {
+    /// Sessions open at once on the server (default [`DEFAULT_MAX_OPEN`]).
+    pub open: OpenSessions,
     /// Chunks per session.
     pub max_chunks: usize,
     /// Frames per session, the first included; at most [`MAX_SESSION_FRAMES`].
@@ -62,10 +105,10 @@ pub struct SessionLimits {
     pub idle: Duration,
 }
 
-impl Default for SessionLimits {
+impl Default for SessionConfig {
     fn default() -> Self {
         Self {
-            max_open: DEFAULT_MAX_OPEN,
+            open: OpenSessions::new(DEFAULT_MAX_OPEN),
             max_chunks: DEFAULT_MAX_CHUNKS,
             max_frames: MAX_SESSION_FRAMES,
             idle: DEFAULT_IDLE,
@@ -98,8 +141,7 @@ pub struct Sessions {
     world_model: WorldModelHandle,
     evaluator: Option<EvaluatorHandle>,
     embodiments: Embodiments,
-    limits: SessionLimits,
-    places: Arc<Semaphore>,
+    limits: SessionConfig,
 }
 
 /// The limits one open session runs under.
@@ -145,9 +187,9 @@ impl Sessions {
         world_model: WorldModelHandle,
         evaluator: Option<EvaluatorHandle>,
         embodiments: Embodiments,
-        limits: SessionLimits,
+        limits: SessionConfig,
     ) -> Result<Self, EngineError> {
-        if limits.max_open == 0
+        if limits.open.max() == 0
             || limits.max_chunks == 0
             || !(2..=MAX_SESSION_FRAMES).contains(&limits.max_frames)
             || limits.idle.is_zero()
@@ -161,18 +203,17 @@ impl Sessions {
             world_model,
             evaluator,
             embodiments,
-            places: Arc::new(Semaphore::new(limits.max_open)),
             limits,
         })
     }
 
-    pub fn limits(&self) -> &SessionLimits {
+    pub fn limits(&self) -> &SessionConfig {
         &self.limits
     }
 
     /// Sessions open now.
     pub fn open_count(&self) -> usize {
-        self.limits.max_open - self.places.available_permits()
+        self.limits.open.count()
     }
 
     /// The models a session's answers depend on.
@@ -182,7 +223,7 @@ impl Sessions {
         models
     }
 
-    /// The error that ends a session whose client sent nothing for [`SessionLimits::idle`].
+    /// The error that ends a session whose client sent nothing for [`SessionConfig::idle`].
     pub fn idle_error(&self) -> EngineError {
         EngineError::SessionLimit {
             reason: format!(
@@ -291,15 +332,10 @@ impl Sessions {
         if score_each_chunk {
             self.evaluator()?;
         }
-        let place =
-            self.places
-                .clone()
-                .try_acquire_owned()
-                .map_err(|_| EngineError::Overloaded {
-                    what: "open imagination sessions (the server's limit)".into(),
-                    limit: self.limits.max_open,
-                    retry_after_ms: RETRY_AFTER_MS,
-                })?;
+        let place = SessionPlace {
+            _permit: self.limits.open.take()?,
+            open: self.limits.open.clone(),
+        };
         let chunk_rows = max_frames.min(MAX_ACTION_ROWS);
         let cost = model.session_memory_cost(size, max_frames, chunk_rows);
         let memory = match self.world_model.memory() {
@@ -355,10 +391,24 @@ fn evaluator_of(evaluator: Option<&EvaluatorHandle>) -> Result<&EvaluatorHandle,
     })
 }
 
+/// A session's place among the server's open sessions; freed when dropped.
+#[derive(Debug)]
+struct SessionPlace {
+    _permit: OwnedSemaphorePermit,
+    open: OpenSessions,
+}
+
+impl Drop for SessionPlace {
+    fn drop(&mut self) {
+        // The permit is released after this body: the count still holds this session.
+        metrics::gauge!(OPEN_SESSIONS).set(self.open.count().saturating_sub(1) as f64);
+    }
+}
+
 /// One open session. Dropping it frees its place and its memory.
 #[derive(Debug)]
 pub struct Session {
-    _place: OwnedSemaphorePermit,
+    _place: SessionPlace,
     _memory: Option<MemoryPermit>,
     world_model: WorldModelHandle,
     evaluator: Option<EvaluatorHandle>,

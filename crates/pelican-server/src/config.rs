@@ -21,6 +21,9 @@ pub struct ServerConfig {
     /// Evaluation runs: the data folder of `runs.sqlite`, the folder of named suites, and how
     /// runs execute.
     pub runs: pelican_engine::runs::RunManagerConfig,
+    /// Imagination sessions: open sessions per server, chunks, frames and idle time per
+    /// session (docs/ARCHITECTURE.md, "Imagination sessions").
+    pub sessions: pelican_engine::session::SessionConfig,
 }
 
 impl Default for ServerConfig {
@@ -31,6 +34,7 @@ impl Default for ServerConfig {
             auth_tokens: crate::auth::Tokens::default(),
             tls: None,
             runs: pelican_engine::runs::RunManagerConfig::default(),
+            sessions: pelican_engine::session::SessionConfig::default(),
         }
     }
 }

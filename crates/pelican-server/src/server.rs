@@ -14,6 +14,7 @@ use crate::config::ServerConfig;
 use crate::services::embodiments::EmbodimentsService;
 use crate::services::evaluation::EvaluationService;
 use crate::services::evaluator::EvaluatorService;
+use crate::services::imagination::ImaginationService;
 use crate::services::rollouts::RolloutsService;
 use crate::services::selection::SelectionService;
 
@@ -50,6 +51,8 @@ pub enum ServerError {
     Transport(#[from] tonic::transport::Error),
     #[error(transparent)]
     Tls(#[from] crate::tls::TlsError),
+    #[error("invalid imagination-session limits: {0}")]
+    Sessions(String),
 }
 
 /// Installs the Prometheus exporter (plain HTTP on its own port, as operators expect for gRPC
@@ -122,6 +125,31 @@ pub async fn serve(
             );
         }
         None => set_not_serving::<SelectionServer>(&health_reporter).await,
+    }
+
+    // Imagination sessions need the world model and the robot registry; the evaluator only
+    // for scores.
+    type ImaginationServer = v1::imagination_server::ImaginationServer<ImaginationService>;
+    let sessions = match (&backends.world_model, &backends.embodiments) {
+        (Some(world_model), Some(embodiments)) => Some(
+            pelican_engine::session::Sessions::new(
+                world_model.clone(),
+                backends.evaluator.clone(),
+                embodiments.clone(),
+                config.sessions.clone(),
+            )
+            .map_err(|e| ServerError::Sessions(e.to_string()))?,
+        ),
+        _ => None,
+    };
+    match &sessions {
+        Some(_) => {
+            health_reporter.set_serving::<ImaginationServer>().await;
+            if let Some(handle) = &backends.world_model {
+                follow_health::<ImaginationServer>(health_reporter.clone(), handle.health());
+            }
+        }
+        None => set_not_serving::<ImaginationServer>(&health_reporter).await,
     }
 
     // Evaluation runs execute in this process on the same backends (the store opens on the
@@ -197,6 +225,11 @@ pub async fn serve(
             ))
             .max_decoding_message_size(limit)
             .max_encoding_message_size(limit),
+        )
+        .add_service(
+            v1::imagination_server::ImaginationServer::new(ImaginationService::new(sessions))
+                .max_decoding_message_size(limit)
+                .max_encoding_message_size(limit),
         )
         .serve_with_incoming_shutdown(TcpListenerStream::new(listener), shutdown)
         .await?;

@@ -34,6 +34,7 @@ pub fn run(args: ServeArgs) -> Result<(), CliError> {
                 suite_root: args.suite_root.clone(),
                 ..pelican_engine::runs::RunManagerConfig::default()
             },
+            sessions: pelican_engine::session::SessionConfig::default(),
         };
         pelican_server::serve(
             config,

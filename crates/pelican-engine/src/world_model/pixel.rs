@@ -28,6 +28,7 @@ use super::backbone::{
     ChunkFrames, FinishedCandidate, RolloutJob, RolloutTimings, SessionChunkJob, SessionState,
     WorldModelBackbone, unavailable,
 };
+use super::frames::rollout_error;
 use super::limits::{MemoryModel, ModelLimits};
 use crate::backend::config::BackendConfig;
 use crate::components::Component;
@@ -117,20 +118,6 @@ fn render_and_pack(
     Ok((video, unified.iter().flatten().map(|&v| v as f32).collect()))
 }
 
-/// A pixel-model error of a validated request: the client's cancellation and deadline keep
-/// their meaning, anything else is a bug.
-fn model_error(error: WorldModelError) -> EngineError {
-    match error {
-        WorldModelError::Cancelled { .. } => EngineError::Cancelled {
-            stage: "rollout".into(),
-        },
-        WorldModelError::DeadlineExceeded { .. } => EngineError::DeadlineExceeded {
-            stage: "rollout".into(),
-        },
-        other => EngineError::Internal(format!("world model: {other}")),
-    }
-}
-
 impl WorldModelBackbone for PixelBackbone {
     fn name(&self) -> &'static str {
         "pixel"
@@ -212,7 +199,7 @@ impl WorldModelBackbone for PixelBackbone {
         match (result, stopped_by_emit) {
             (Ok(()), _) => Ok(()),
             (Err(_), Some(e)) => Err(e),
-            (Err(other), None) => Err(model_error(other)),
+            (Err(other), None) => Err(rollout_error(other)),
         }
     }
 
@@ -220,7 +207,7 @@ impl WorldModelBackbone for PixelBackbone {
         self.model
             .session_state(first_frame.as_raw())
             .map(SessionState::Pixel)
-            .map_err(model_error)
+            .map_err(rollout_error)
     }
 
     fn continue_session(
@@ -246,7 +233,7 @@ impl WorldModelBackbone for PixelBackbone {
         let raw = self
             .model
             .continue_session(state, &chunk, job.rows.len(), job.task, &options)
-            .map_err(model_error)?;
+            .map_err(rollout_error)?;
         let s = self.model.config().frame_size as u32;
         let frames = raw
             .into_iter()

@@ -4,6 +4,9 @@
 //! - [`evaluation`]: `Evaluation`: RankPolicies, and evaluation runs on the server's backends.
 //! - [`evaluator`]: `Evaluator.ScoreRollouts` on the evaluator backend (UNAVAILABLE when the
 //!   server was started without one).
+//! - [`imagination`]: `Imagination.Session`, closed-loop imagination sessions on the world
+//!   model (scores with the evaluator when loaded; UNAVAILABLE without `--world-model DIR` or
+//!   `--robots DIR`).
 //! - [`rollouts`]: `Rollouts.GenerateRollouts` on the world-model backend, streaming each
 //!   candidate as it finishes (UNAVAILABLE without `--world-model DIR` or `--robots DIR`).
 //! - [`selection`]: `Selection.SelectAction`, Best-of-N over both model backends (UNAVAILABLE
@@ -12,5 +15,6 @@
 pub mod embodiments;
 pub mod evaluation;
 pub mod evaluator;
+pub mod imagination;
 pub mod rollouts;
 pub mod selection;
