@@ -151,6 +151,15 @@ pub struct DemoArgs {
     /// Demo models folder for the in-process server (default: models/demo).
     #[arg(long, conflicts_with = "server")]
     pub models: Option<PathBuf>,
+    /// Sub-folder of the models folder served as the world model (default `world_model`, the
+    /// embedded default; `world_model_dit` for the report's latent DiT kept beside it).
+    #[arg(long, default_value = "world_model")]
+    pub world_model: String,
+    /// Folders of other `pelican demo` runs (their report.json) at the same sizes and seed,
+    /// e.g. on another world-model backbone: their figures are shown beside this run's in a
+    /// side-by-side section.
+    #[arg(long)]
+    pub compare: Vec<PathBuf>,
     /// Output folder of report.md, report.json and the rollout GIFs.
     #[arg(long, default_value = "reports/demo")]
     pub out: PathBuf,

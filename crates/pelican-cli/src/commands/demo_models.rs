@@ -18,6 +18,8 @@ pub fn bundled_models_dir() -> PathBuf {
 #[derive(Debug, Clone)]
 pub struct DemoModels {
     dir: PathBuf,
+    /// Sub-folder served as the world model ([`WORLD_MODEL`] unless chosen otherwise).
+    world_model: String,
 }
 
 impl DemoModels {
@@ -31,11 +33,20 @@ impl DemoModels {
             None => bundled_models_dir(),
         };
         if dir.is_dir() {
-            Some(Self { dir })
+            Some(Self {
+                dir,
+                world_model: WORLD_MODEL.to_string(),
+            })
         } else {
             tracing::warn!(dir = %dir.display(), "no default models folder; serving without models");
             None
         }
+    }
+
+    /// The same folder with `name` served as the world model (e.g. `world_model_dit`).
+    pub fn with_world_model(mut self, name: &str) -> Self {
+        self.world_model = name.to_string();
+        self
     }
 
     /// The models folder.
@@ -67,7 +78,7 @@ impl DemoModels {
 
     /// The world-model checkpoint, when present.
     pub fn world_model_dir(&self) -> Option<PathBuf> {
-        let dir = self.dir.join(WORLD_MODEL);
+        let dir = self.dir.join(&self.world_model);
         dir.join("config.json").exists().then_some(dir)
     }
 

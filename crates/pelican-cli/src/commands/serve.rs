@@ -71,12 +71,13 @@ fn tls_config(args: &ServeArgs) -> Result<Option<pelican_server::tls::TlsConfig>
 
 /// The embedded default models with the bundled robot registry and default queue settings;
 /// an error naming the folder and how to make it when a model is missing.
+/// `demo` is the models folder found from `models` (possibly with another world model chosen).
 pub fn default_backends(
+    demo: Option<super::demo_models::DemoModels>,
     models: Option<&std::path::Path>,
     backend: pelican_engine::backend::BackendConfig,
 ) -> Result<Backends, CliError> {
     super::backend::check(&backend, pelican_engine::components::Component::WorldModel)?;
-    let demo = super::demo_models::DemoModels::find(models);
     let missing = |what: &str| CliError::Input {
         path: models
             .map(|p| p.to_path_buf())

@@ -6,8 +6,11 @@
 //! - Best-of-N action selection (Sec. 4.7's table) and test-time scaling against M.
 //!
 //! Module map: [`world`] (the reference world as the demo uses it), [`policy_eval`],
-//! [`selection`], [`tables`] (statistics and Markdown), [`wire`] (message conversions).
+//! [`selection`], [`tables`] (statistics and Markdown), [`diagnostics`] (where the outcome is
+//! lost, the action control), [`compare`] (other runs' figures side by side, `--compare`),
+//! [`wire`] (message conversions).
 
+mod compare;
 mod diagnostics;
 mod policy_eval;
 mod selection;
@@ -142,8 +145,12 @@ async fn run_async(args: DemoArgs) -> Result<(), CliError> {
     let (channel, server) = match &args.server {
         Some(addr) => (connect(addr).await?, None),
         None => {
-            let (addr, server) =
-                start_server(args.models.as_deref(), args.backend.config()).await?;
+            let (addr, server) = start_server(
+                args.models.as_deref(),
+                &args.world_model,
+                args.backend.config(),
+            )
+            .await?;
             (connect(&format!("http://{addr}")).await?, Some(server))
         }
     };
@@ -167,6 +174,7 @@ async fn run_async(args: DemoArgs) -> Result<(), CliError> {
         .is_none()
         .then(|| super::demo_models::DemoModels::find(args.models.as_deref()))
         .flatten()
+        .map(|m| m.with_world_model(&args.world_model))
         .and_then(|m| m.world_model_dir())
         .and_then(|dir| diagnostics::RoundTrip::of_world_model(&dir));
     let evaluation = policy_eval::run(
@@ -253,13 +261,24 @@ async fn run_async(args: DemoArgs) -> Result<(), CliError> {
         .sections
         .extend(diagnostics::sections(&diagnostics, &evaluation.fidelity));
     document.data = serde_json::to_value(&data).map_err(|e| CliError::Model(e.to_string()))?;
+    if !args.compare.is_empty() {
+        let others = args
+            .compare
+            .iter()
+            .map(|dir| compare::load(dir))
+            .collect::<Result<Vec<_>, _>>()?;
+        document
+            .sections
+            .push(compare::section(&document.data, &others)?);
+    }
     let mut manifest = pelican_report::Manifest::now();
     // With the server in-process, the demo knows the folders it loaded: name each file's hash.
     let local = args
         .server
         .is_none()
         .then(|| super::demo_models::DemoModels::find(args.models.as_deref()))
-        .flatten();
+        .flatten()
+        .map(|m| m.with_world_model(&args.world_model));
     manifest.models = models
         .iter()
         .map(|(component, name, sha256)| model_entry(local.as_ref(), component, name, sha256))
@@ -395,9 +414,12 @@ type ServerTask = (
 /// The server on the demo models, in-process on an ephemeral loopback port.
 async fn start_server(
     models: Option<&Path>,
+    world_model: &str,
     backend: pelican_engine::backend::BackendConfig,
 ) -> Result<(std::net::SocketAddr, ServerTask), CliError> {
-    let backends = super::serve::default_backends(models, backend)?;
+    let demo =
+        super::demo_models::DemoModels::find(models).map(|d| d.with_world_model(world_model));
+    let backends = super::serve::default_backends(demo, models, backend)?;
     let listener = tokio::net::TcpListener::bind("127.0.0.1:0")
         .await
         .map_err(|source| CliError::Bind {
