@@ -10,6 +10,7 @@ Module map:
 - :mod:`pelican_client.images`: RGB8 arrays <-> ``Image`` / ``Video`` (raw or PNG).
 - :mod:`pelican_client.request_builders`: request messages from numpy arrays, no network.
 - :mod:`pelican_client.results`: dataclasses of the answers.
+- :mod:`pelican_client.session`: :class:`Session`, an imagination session (open, step, close).
 - :mod:`pelican_client.v1`: the grpcio stubs generated from ``proto/`` (``generate.py``).
 """
 
@@ -50,6 +51,13 @@ from pelican_client.results import (
     ScoreResult,
     SelectionResult,
 )
+from pelican_client.session import (
+    Session,
+    SessionClosed,
+    SessionLimits,
+    SessionScores,
+    SessionStep,
+)
 
 __version__ = "0.1.0"
 
@@ -87,4 +95,9 @@ __all__ = [
     "Scores",
     "ScoreResult",
     "SelectionResult",
+    "Session",
+    "SessionClosed",
+    "SessionLimits",
+    "SessionScores",
+    "SessionStep",
 ]

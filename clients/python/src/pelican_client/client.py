@@ -19,15 +19,17 @@ from grpc_health.v1 import health_pb2, health_pb2_grpc
 from pelican_client import request_builders as build
 from pelican_client import results
 from pelican_client.errors import DeadlineExceeded, NotFound, Unavailable, from_rpc_error
-from pelican_client.images import ImageEncoding
+from pelican_client.images import ImageEncoding, check_rgb8
 from pelican_client.inputs import ActionLayoutName, Bootstrap, CameraSpec, Checklist, Rule
 from pelican_client.request_builders import FrameFormat, _renamed_keyword
+from pelican_client.session import Session
 from pelican_client.v1 import (
     embodiments_pb2,
     embodiments_pb2_grpc,
     evaluation_pb2,
     evaluation_pb2_grpc,
     evaluator_pb2_grpc,
+    imagination_pb2_grpc,
     rollouts_pb2_grpc,
     selection_pb2_grpc,
 )
@@ -41,6 +43,7 @@ SERVICES = (
     "pelican.v1.Evaluator",
     "pelican.v1.Selection",
     "pelican.v1.Evaluation",
+    "pelican.v1.Imagination",
 )
 
 #: The server's default message limit (``pelican serve --max-message-bytes``); grpcio's own
@@ -111,6 +114,7 @@ class PelicanClient:
         self._evaluator = evaluator_pb2_grpc.EvaluatorStub(self._channel)
         self._selection = selection_pb2_grpc.SelectionStub(self._channel)
         self._evaluation = evaluation_pb2_grpc.EvaluationStub(self._channel)
+        self._imagination = imagination_pb2_grpc.ImaginationStub(self._channel)
 
     # --- plumbing -------------------------------------------------------------------------
 
@@ -377,6 +381,42 @@ class PelicanClient:
             request,
             timeout,
             results.rollout_from_proto,
+        )
+
+    # --- Imagination ----------------------------------------------------------------------
+
+    def session(
+        self,
+        initial_frame: object,
+        instruction: str,
+        robot: str,
+        camera: CameraSpec,
+        *,
+        layout: ActionLayoutName = "unified",
+        seed: int = 0,
+        max_frames: int = 0,
+        score_each_chunk: bool = False,
+        checklist: Optional[Checklist] = None,
+        lambda_: Optional[float] = None,
+        tau_succ: Optional[float] = None,
+        gamma: Optional[float] = None,
+        beta: Optional[float] = None,
+        frame_format: FrameFormat = "raw",
+        timeout: Optional[float] = None,
+    ) -> Session:
+        """Opens an imagination session (Sec. 4.8) from the [H, W, 3] uint8 first frame: send
+        chunks with :meth:`Session.step`, each answered with its imagined frames (and, when
+        asked, the evaluator's p, a, q of the prefix and the dense reward so far). Use as a
+        context manager. ``timeout`` (default ``stream_timeout``) covers the whole session;
+        ``max_frames`` (0 = the server's limit) bounds the frames, the first included."""
+        request = build.session_open(**self._builder_args(locals()))
+        return Session(
+            self._imagination.Session,
+            request,
+            check_rgb8("initial_frame", initial_frame),
+            timeout=self._deadline(timeout, self._stream_timeout),
+            metadata=self._metadata,
+            layout=layout,
         )
 
     # --- Embodiments ----------------------------------------------------------------------

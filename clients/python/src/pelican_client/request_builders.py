@@ -30,6 +30,7 @@ from pelican_client.v1 import (
     embodiments_pb2,
     evaluation_pb2,
     evaluator_pb2,
+    imagination_pb2,
     rollouts_pb2,
     selection_pb2,
 )
@@ -38,6 +39,7 @@ __all__ = [
     "FrameFormat",
     "frame_format_to_proto",
     "rank_request",
+    "session_open",
     "score_request",
     "select_request",
     "rollouts_request",
@@ -309,6 +311,52 @@ def rollouts_request(
         frame_format=frame_format_to_proto(frame_format),
         sampling_steps=_non_negative_int("sampling_steps", sampling_steps),
     )
+
+
+def session_open(
+    initial_frame: object,
+    instruction: str,
+    robot: str,
+    camera: CameraSpec,
+    *,
+    layout: ActionLayoutName = "unified",
+    seed: int = 0,
+    max_frames: int = 0,
+    score_each_chunk: bool = False,
+    checklist: Optional[Checklist] = None,
+    lambda_: Optional[float] = None,
+    tau_succ: Optional[float] = None,
+    gamma: Optional[float] = None,
+    beta: Optional[float] = None,
+    frame_format: FrameFormat = "raw",
+    encoding: ImageEncoding = "raw",
+) -> imagination_pb2.SessionOpen:
+    """``SessionOpen``: the first frame, instruction, robot and camera of a session (``layout``
+    is the chunks' and is not sent)."""
+    del layout
+    message = imagination_pb2.SessionOpen(
+        initial_frame=image_to_proto("initial_frame", initial_frame, encoding),
+        instruction=_text("instruction", instruction),
+        robot=_text("robot", robot),
+        camera=camera_to_proto(camera),
+        seed=_non_negative_int("seed", seed),
+        frame_format=frame_format_to_proto(frame_format),
+        max_frames=_non_negative_int("max_frames", max_frames),
+        score_each_chunk=bool(score_each_chunk),
+    )
+    proto_checklist = checklist_to_proto(checklist)
+    if proto_checklist is not None:
+        message.checklist.CopyFrom(proto_checklist)
+    for field, value in (
+        ("lambda", lambda_),
+        ("tau_succ", tau_succ),
+        ("gamma", gamma),
+        ("beta", beta),
+    ):
+        value = _optional_fraction(field, value)
+        if value is not None:
+            setattr(message, field, value)
+    return message
 
 
 def render_request(
