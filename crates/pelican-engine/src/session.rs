@@ -77,13 +77,15 @@ impl OpenSessions {
     }
 
     fn take(&self) -> Result<OwnedSemaphorePermit, EngineError> {
-        let place = self.places.clone().try_acquire_owned().map_err(|_| {
-            EngineError::Overloaded {
-                what: "open imagination sessions (the server's limit)".into(),
-                limit: self.max,
-                retry_after_ms: RETRY_AFTER_MS,
-            }
-        })?;
+        let place =
+            self.places
+                .clone()
+                .try_acquire_owned()
+                .map_err(|_| EngineError::Overloaded {
+                    what: "open imagination sessions (the server's limit)".into(),
+                    limit: self.max,
+                    retry_after_ms: RETRY_AFTER_MS,
+                })?;
         metrics::gauge!(OPEN_SESSIONS).set(self.count() as f64);
         Ok(place)
     }
