@@ -46,6 +46,7 @@ async fn health_reports_backends_that_are_loaded() {
         "pelican.v1.Rollouts",
         "pelican.v1.Evaluator",
         "pelican.v1.Selection",
+        "pelican.v1.Imagination",
     ] {
         let reply = health.check(status(model_service)).await.unwrap();
         assert_eq!(
@@ -88,6 +89,7 @@ async fn reflection_lists_every_service() {
         "pelican.v1.Evaluator",
         "pelican.v1.Selection",
         "pelican.v1.Evaluation",
+        "pelican.v1.Imagination",
         "grpc.health.v1.Health",
     ] {
         assert!(

@@ -44,6 +44,7 @@ fn every_service_of_the_api_is_known() {
         "pelican.v1.Evaluator",
         "pelican.v1.Selection",
         "pelican.v1.Evaluation",
+        "pelican.v1.Imagination",
     ] {
         assert!(services.contains(service), "{service} in {services:?}");
     }
