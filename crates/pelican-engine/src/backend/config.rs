@@ -142,6 +142,14 @@ impl BackendConfig {
         };
         let dtype = match self.dtype {
             DTypeSpec::F32 => DType::F32,
+            other @ (DTypeSpec::Bf16 | DTypeSpec::F16) if device.is_cpu() => {
+                // Measured: docs/benchmarks.md, "bf16 on CPU".
+                return Err(unavailable(format!(
+                    "dtype {other} is not offered on cpu: candle's reduced-precision CPU GEMM \
+                     measured 1.5-2x slower than f32 here (docs/benchmarks.md); the models run \
+                     in f32"
+                )));
+            }
             other @ (DTypeSpec::Bf16 | DTypeSpec::F16) => {
                 return Err(unavailable(format!(
                     "dtype {other} is not supported yet: the models run in f32"
@@ -189,7 +197,7 @@ mod tests {
             dtype: DTypeSpec::F16,
         };
         let err = half.resolve(Component::Evaluator).unwrap_err().to_string();
-        assert!(err.contains("f16"), "{err}");
+        assert!(err.contains("f16") && err.contains("slower"), "{err}");
         if !candle_core::utils::cuda_is_available() {
             let gpu = BackendConfig {
                 device: DeviceSpec::Cuda(0),
