@@ -2,7 +2,8 @@
 
     /work/venvs/worldmodel/bin/python tools/bench/side_by_side.py [--threads 1,2] [--repeats 5]
         [--only gemm,dit_train,pixel_train,dit_rollout,pixel_rollout,evaluator]
-        [--eval-python /work/venvs/evaluator/bin/python] [--json OUT.json]
+        [--eval-python /work/venvs/evaluator/bin/python] [--json OUT.json] [--table-from OUT.json]
+        [--rust-exe target/release/deps/side_by_side-HASH]
 
 For each thread count, in one run: the evaluator baseline (transformers, through
 tools/fixtures/evaluator/bench_transformers.py in the evaluator venv), the torch side of the
@@ -346,9 +347,13 @@ def uptime():
 
 
 def env_for(threads):
+    # OMP_WAIT_POLICY=PASSIVE: with the default spin-wait, torch's two OpenMP threads on a
+    # loaded 2-core machine spent 90 % of their samples spinning in libgomp's barrier while
+    # their peer was descheduled (a 2-thread torch pass took 10x its 1-thread time); passive
+    # waiting makes them sleep as rayon's idle workers do.
     env = dict(os.environ)
     env.update(RAYON_NUM_THREADS=str(threads), OMP_NUM_THREADS=str(threads), BENCH_THREADS=str(threads),
-               BENCH_DTYPES="f32")
+               BENCH_DTYPES="f32", OMP_WAIT_POLICY="PASSIVE")
     return env
 
 
@@ -377,8 +382,8 @@ def table(results, info):
     for t, load in info["load"].items():
         add(f"load at {t} thread(s): {load}")
     add("")
-    add("| figure | threads | torch s | Rust s | torch s / Rust s | torch CPU s | Rust CPU s | CPU ratio | torch GFLOP/s | Rust GFLOP/s | torch % of its GEMM peak | Rust % of its GEMM peak |")
-    add("|---|---|---|---|---|---|---|---|---|---|---|---|")
+    add("| figure | threads | torch s | Rust s | torch s / Rust s | torch CPU s | Rust CPU s | CPU ratio | torch GFLOP/s | Rust GFLOP/s | torch % of its GEMM peak | Rust % of its GEMM peak | torch GFLOP per CPU s | Rust GFLOP per CPU s |")
+    add("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     ratios = []
     for t, r in results.items():
         tor, rs = r["torch"], r["rust"]
@@ -387,7 +392,7 @@ def table(results, info):
         for gt, gr in zip(tor.get("gemm", []), rs.get("gemm", [])):
             shape = f"GEMM {gt['name']} {gt['m']}x{gt['k']}x{gt['n']}"
             add(f"| {shape} | {t} | {fmt_s(gt['seconds'])} | {fmt_s(gr['seconds'])} | {gt['seconds'] / gr['seconds']:.2f}x | | | "
-                f"| {gt['gflops']:.1f} | {gr['gflops']:.1f} | {100 * gt['gflops'] / peak_t:.0f} % | {100 * gr['gflops'] / peak_r:.0f} % |")
+                f"| {gt['gflops']:.1f} | {gr['gflops']:.1f} | {100 * gt['gflops'] / peak_t:.0f} % | {100 * gr['gflops'] / peak_r:.0f} % | | |")
         names = [
             ("dit_train_p1_b4", "DiT flow-matching train step, 1x1 patches, 4 x 320 tokens"),
             ("dit_train_demo_b8", "DiT flow-matching train step, demo 2x2 patches, 8 x 80 tokens"),
@@ -412,6 +417,8 @@ def table(results, info):
                 f"{gt:.1f}" if gt else "-", f"{gr:.1f}" if gr else "-",
                 f"{100 * gt / peak_t:.0f} %" if gt and peak_t else "-",
                 f"{100 * gr / peak_r:.0f} %" if gr and peak_r else "-",
+                f"{fl / a['cpu_seconds'] / 1e9:.1f}" if fl and a.get("cpu_seconds") else "-",
+                f"{fl / b['cpu_seconds'] / 1e9:.1f}" if fl and b.get("cpu_seconds") else "-",
             ]
             add("| " + " | ".join(cells) + " |")
         for num, den, label in [
@@ -436,16 +443,21 @@ def main():
     ap.add_argument("--only", default=None)
     ap.add_argument("--eval-python", default="/work/venvs/evaluator/bin/python")
     ap.add_argument("--json", default=None)
+    ap.add_argument("--rust-exe", default=None, help="a side_by_side bench binary built before (skips cargo)")
+    ap.add_argument("--table-from", default=None, help="print the table of a saved --json file")
     ap.add_argument("--torch-worker", action="store_true")
     args = ap.parse_args()
     args.only = args.only.split(",") if args.only else None
     if args.torch_worker:
         args.threads = int(args.threads)
         return torch_worker(args)
+    if args.table_from:
+        saved = json.loads(pathlib.Path(args.table_from).read_text())
+        return print(table(saved["results"], saved["info"]))
     threads = [int(t) for t in args.threads.split(",")]
     want_eval = (args.only is None or "evaluator" in args.only) and pathlib.Path(args.eval_python).exists()
     print("building the Rust bench ...", file=sys.stderr)
-    exe = build_rust()
+    exe = args.rust_exe or build_rust()
     info = {"machine": machine(), "load": {}, "command": " ".join(sys.argv)}
     results = {}
     eval_dir = pathlib.Path(tempfile.gettempdir()) / "pelican-side-by-side-evaluator"
@@ -464,10 +476,10 @@ def main():
         rs = run_side("rust", [exe, "--repeats", str(args.repeats)] + only + eval_args, t)
         results[t] = {"torch": tor, "rust": rs}
         info["load"][t] += f" -> {uptime()}"
+        if args.json:  # after every thread count, so that a long run keeps what it measured
+            pathlib.Path(args.json).write_text(json.dumps({"info": info, "results": results}, indent=1))
     text = table(results, info)
     print(text)
-    if args.json:
-        pathlib.Path(args.json).write_text(json.dumps({"info": info, "results": results}, indent=1))
 
 
 if __name__ == "__main__":
