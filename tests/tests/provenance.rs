@@ -118,19 +118,22 @@ fn provenance_differences(manifest: &serde_json::Value) -> Vec<String> {
     problems
 }
 
-/// The rule, on the committed report: regenerate `reports/demo` (`cargo run --release -p
-/// pelican-cli -- demo` from the repository root) whenever `models/demo` changes.
+/// The rule, on the committed reports: regenerate `reports/demo` (`cargo run --release -p
+/// pelican-cli -- demo` from the repository root) and `reports/demo_dit` (the same with
+/// `--world-model world_model_dit --out reports/demo_dit`) whenever `models/demo` changes.
 #[test]
-fn committed_demo_report_names_the_committed_model_files() {
-    let path = repo().join("reports/demo/manifest.json");
-    let manifest: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
-    let problems = provenance_differences(&manifest);
-    assert!(
-        problems.is_empty(),
-        "reports/demo/manifest.json does not match models/demo (regenerate the report):\n{}",
-        problems.join("\n")
-    );
+fn committed_demo_reports_name_the_committed_model_files() {
+    for report in ["reports/demo", "reports/demo_dit"] {
+        let path = repo().join(report).join("manifest.json");
+        let manifest: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
+        let problems = provenance_differences(&manifest);
+        assert!(
+            problems.is_empty(),
+            "{report}/manifest.json does not match models/demo (regenerate the report):\n{}",
+            problems.join("\n")
+        );
+    }
 }
 
 /// The check itself, on a manifest built here from the committed models (runs everywhere).
