@@ -13,6 +13,8 @@
 //! taken relative to `max(1, max |g|)` of that tensor.
 #![cfg(feature = "world-model")]
 
+mod world_model_common;
+
 use std::collections::{BTreeSet, HashMap};
 use std::path::{Path, PathBuf};
 
@@ -26,10 +28,12 @@ use pelican_models::tokenizer::{PatchTokenizer, VideoTokenizer};
 use pelican_models::world_model::causal::{
     ChunkSolver, SlotLayout, StreamHooks, generate_streaming, prefill,
 };
-use pelican_models::world_model::flow::{flow_batch, flow_loss, sample_bidirectional};
+use pelican_models::world_model::flow::{FlowBatch, flow_batch, flow_loss, sample_bidirectional};
 use pelican_models::world_model::{
-    ActionConditions, DitInput, KvCache, ModelAttention, TextInput, Window, WorldModel, load_model,
+    ActionConditions, DitInput, DitOutput, KvCache, ModelAttention, TextInput, Window, WorldModel,
+    load_model,
 };
+use world_model_common::{max_abs, max_abs_diff};
 
 /// The bound every check is held to.
 const TOL: f32 = 1e-4;
@@ -47,36 +51,18 @@ fn get<'a>(io: &'a HashMap<String, Tensor>, name: &str) -> &'a Tensor {
         .unwrap_or_else(|| panic!("fixture tensor {name} missing"))
 }
 
-fn max_abs(a: &Tensor, b: &Tensor) -> f32 {
+/// Largest absolute difference of two tensors of one shape, in f32.
+fn error(a: &Tensor, b: &Tensor) -> f32 {
     assert_eq!(a.dims(), b.dims(), "shapes differ");
-    (a.to_dtype(DType::F32).unwrap() - b.to_dtype(DType::F32).unwrap())
-        .unwrap()
-        .abs()
-        .unwrap()
-        .flatten_all()
-        .unwrap()
-        .max(0)
-        .unwrap()
-        .to_scalar::<f32>()
-        .unwrap()
-}
-
-fn max_of(a: &Tensor) -> f32 {
-    a.abs()
-        .unwrap()
-        .flatten_all()
-        .unwrap()
-        .max(0)
-        .unwrap()
-        .to_scalar::<f32>()
-        .unwrap()
+    let f32 = |t: &Tensor| t.to_dtype(DType::F32).unwrap();
+    max_abs_diff(&f32(a), &f32(b))
 }
 
 fn close(what: &str, ours: &Tensor, twin: &Tensor) {
-    let e = max_abs(ours, twin);
+    let e = error(ours, twin);
     eprintln!(
         "{what}: max abs error {e:.3e} (values up to {:.3})",
-        max_of(twin)
+        max_abs(twin)
     );
     assert!(e <= TOL, "{what}: max abs error {e:e} > {TOL:e}");
 }
@@ -84,7 +70,7 @@ fn close(what: &str, ours: &Tensor, twin: &Tensor) {
 /// [`close`], and the twin's values are far from zero, so zeros could not pass.
 fn check(what: &str, ours: &Tensor, twin: &Tensor) {
     close(what, ours, twin);
-    assert!(max_of(twin) > 100.0 * TOL, "{what}: fixture is degenerate");
+    assert!(max_abs(twin) > 100.0 * TOL, "{what}: fixture is degenerate");
 }
 
 /// Names of a safetensors file.
@@ -92,6 +78,86 @@ fn names_in(path: &Path) -> BTreeSet<String> {
     candle_core::safetensors::load(path, &Device::Cpu)
         .expect("weights load")
         .into_keys()
+        .collect()
+}
+
+/// Names of a VarMap's variables.
+fn names_of(varmap: &candle_nn::VarMap) -> BTreeSet<String> {
+    varmap.data().lock().unwrap().keys().cloned().collect()
+}
+
+/// The velocity and routing of `model` on the twin's `{case}_latents`, `{case}_cond_mask` and
+/// `{case}_sigma` at every latent position, or at `positions` where given (routed scale 1).
+fn forward_case(
+    model: &WorldModel,
+    io: &HashMap<String, Tensor>,
+    case: &str,
+    conditions: (&TextInput, Option<&ActionConditions>),
+    positions: Option<&[usize]>,
+    attention: ModelAttention<'_>,
+) -> DitOutput {
+    let latents = get(io, &format!("{case}_latents"));
+    let every: Vec<usize> = (0..latents.dim(2).unwrap()).collect();
+    let (text, actions) = conditions;
+    let inp = DitInput {
+        latents,
+        cond_mask: get(io, &format!("{case}_cond_mask")),
+        sigma: get(io, &format!("{case}_sigma")),
+        positions: positions.unwrap_or(&every),
+        text,
+        actions,
+        routed_scale: 1.0,
+    };
+    model.forward(&inp, attention).unwrap()
+}
+
+/// The flow-matching batch of the twin's `fm_clean`, `fm_sigmas` and `fm_noise` with `n_cond`
+/// conditioning frames, the model's output on it (full attention) and the positions used.
+fn flow_case(
+    model: &WorldModel,
+    io: &HashMap<String, Tensor>,
+    n_cond: usize,
+    conditions: (&TextInput, Option<&ActionConditions>),
+    routed_scale: f64,
+) -> (FlowBatch, DitOutput) {
+    let clean = get(io, "fm_clean");
+    let sigmas: Vec<f64> = get(io, "fm_sigmas")
+        .to_vec1::<f32>()
+        .unwrap()
+        .into_iter()
+        .map(f64::from)
+        .collect();
+    let fb = flow_batch(clean, n_cond, &sigmas, get(io, "fm_noise")).unwrap();
+    let positions: Vec<usize> = (0..clean.dim(2).unwrap()).collect();
+    let (text, actions) = conditions;
+    let out = model
+        .forward(
+            &DitInput {
+                latents: &fb.latents,
+                cond_mask: &fb.cond_mask,
+                sigma: &fb.sigma,
+                positions: &positions,
+                text,
+                actions,
+                routed_scale,
+            },
+            ModelAttention::Full(None),
+        )
+        .unwrap();
+    (fb, out)
+}
+
+/// The rows of `t` along its first dimension, each flattened.
+fn rows_of<T: candle_core::WithDType>(t: &Tensor) -> Vec<Vec<T>> {
+    (0..t.dim(0).unwrap())
+        .map(|k| {
+            t.get(k)
+                .unwrap()
+                .flatten_all()
+                .unwrap()
+                .to_vec1::<T>()
+                .unwrap()
+        })
         .collect()
 }
 
@@ -124,29 +190,12 @@ fn twin_checkpoint_names_are_exactly_the_rust_models_parameters() {
     // candle's VarMap::load ignores extra tensors, so a twin that wrote a name the model never
     // reads would pass unnoticed: compare the sets both ways.
     let d = dit();
-    let model_names: BTreeSet<String> = d
-        .model
-        .params()
-        .varmap()
-        .data()
-        .lock()
-        .unwrap()
-        .keys()
-        .cloned()
-        .collect();
-    assert_eq!(model_names, names_in(&dir().join("dit/model.safetensors")));
-    let buffer_names: BTreeSet<String> = d
-        .model
-        .params()
-        .buffers()
-        .data()
-        .lock()
-        .unwrap()
-        .keys()
-        .cloned()
-        .collect();
     assert_eq!(
-        buffer_names,
+        names_of(d.model.params().varmap()),
+        names_in(&dir().join("dit/model.safetensors"))
+    );
+    assert_eq!(
+        names_of(d.model.params().buffers()),
         names_in(&dir().join("dit/buffers.safetensors"))
     );
 
@@ -154,9 +203,8 @@ fn twin_checkpoint_names_are_exactly_the_rust_models_parameters() {
     let varmap = candle_nn::VarMap::new();
     let vb = candle_nn::VarBuilder::from_varmap(&varmap, DType::F32, &Device::Cpu);
     PixelUnet::new(&cfg, vb).unwrap();
-    let pixel_names: BTreeSet<String> = varmap.data().lock().unwrap().keys().cloned().collect();
     assert_eq!(
-        pixel_names,
+        names_of(&varmap),
         names_in(&dir().join("pixel/model.safetensors"))
     );
 }
@@ -164,18 +212,14 @@ fn twin_checkpoint_names_are_exactly_the_rust_models_parameters() {
 #[test]
 fn dit_bidirectional_forward_with_action_film_and_context_matches_the_twin() {
     let d = dit();
-    let latents = get(&d.io, "fwd_latents");
-    let positions: Vec<usize> = (0..latents.dim(2).unwrap()).collect();
-    let inp = DitInput {
-        latents,
-        cond_mask: get(&d.io, "fwd_cond_mask"),
-        sigma: get(&d.io, "fwd_sigma"),
-        positions: &positions,
-        text: &d.text,
-        actions: Some(&d.actions),
-        routed_scale: 1.0,
-    };
-    let out = d.model.forward(&inp, ModelAttention::Full(None)).unwrap();
+    let out = forward_case(
+        &d.model,
+        &d.io,
+        "fwd",
+        (&d.text, Some(&d.actions)),
+        None,
+        ModelAttention::Full(None),
+    );
     check(
         "bidirectional forward",
         &out.velocity,
@@ -192,19 +236,14 @@ fn dit_teacher_forcing_forward_under_the_block_causal_mask_matches_the_twin() {
     let (_, _, _, h, w) = latents.dims5().unwrap();
     let p = d.model.config().patch_spatial;
     let mask = layout.mask((h / p) * (w / p), None, &Device::Cpu).unwrap();
-    let inp = DitInput {
-        latents,
-        cond_mask: get(&d.io, "tf_cond_mask"),
-        sigma: get(&d.io, "tf_sigma"),
-        positions: &layout.positions,
-        text: &d.text,
-        actions: Some(&d.actions),
-        routed_scale: 1.0,
-    };
-    let out = d
-        .model
-        .forward(&inp, ModelAttention::Full(Some(&mask)))
-        .unwrap();
+    let out = forward_case(
+        &d.model,
+        &d.io,
+        "tf",
+        (&d.text, Some(&d.actions)),
+        Some(&layout.positions),
+        ModelAttention::Full(Some(&mask)),
+    );
     check(
         "teacher-forcing forward",
         &out.velocity,
@@ -279,31 +318,7 @@ fn dit_four_step_causal_rollout_through_the_kv_cache_matches_the_twin() {
 #[test]
 fn dit_flow_matching_gradients_of_one_step_match_the_twin() {
     let d = dit();
-    let clean = get(&d.io, "fm_clean");
-    let noise = get(&d.io, "fm_noise");
-    let sigmas: Vec<f64> = get(&d.io, "fm_sigmas")
-        .to_vec1::<f32>()
-        .unwrap()
-        .into_iter()
-        .map(f64::from)
-        .collect();
-    let fb = flow_batch(clean, 1, &sigmas, noise).unwrap();
-    let positions: Vec<usize> = (0..clean.dim(2).unwrap()).collect();
-    let out = d
-        .model
-        .forward(
-            &DitInput {
-                latents: &fb.latents,
-                cond_mask: &fb.cond_mask,
-                sigma: &fb.sigma,
-                positions: &positions,
-                text: &d.text,
-                actions: Some(&d.actions),
-                routed_scale: 0.5,
-            },
-            ModelAttention::Full(None),
-        )
-        .unwrap();
+    let (fb, out) = flow_case(&d.model, &d.io, 1, (&d.text, Some(&d.actions)), 0.5);
     let task = flow_loss(&out.velocity, &fb.target, &fb.loss_mask).unwrap();
     let balance = d
         .model
@@ -333,8 +348,8 @@ fn check_grads(
         let ours = grads
             .get(var.as_tensor())
             .unwrap_or_else(|| panic!("{what}: no gradient for {name}"));
-        let e = max_abs(ours, twin) / max_of(twin).max(1.0);
-        largest = largest.max(max_of(twin));
+        let e = error(ours, twin) / max_abs(twin).max(1.0);
+        largest = largest.max(max_abs(twin));
         if e > worst.0 {
             worst = (e, name.clone());
         }
@@ -361,42 +376,17 @@ fn dense_dit_with_text_embeddings_forward_and_gradients_match_the_twin() {
     assert!(model.config().moe.is_none() && model.config().action.is_none());
     let io = io("dit_dense_io.safetensors");
     let text = TextInput::Embeddings(get(&io, "text").clone());
-    let latents = get(&io, "fwd_latents");
-    let positions: Vec<usize> = (0..latents.dim(2).unwrap()).collect();
-    let inp = DitInput {
-        latents,
-        cond_mask: get(&io, "fwd_cond_mask"),
-        sigma: get(&io, "fwd_sigma"),
-        positions: &positions,
-        text: &text,
-        actions: None,
-        routed_scale: 1.0,
-    };
-    let out = model.forward(&inp, ModelAttention::Full(None)).unwrap();
+    let out = forward_case(
+        &model,
+        &io,
+        "fwd",
+        (&text, None),
+        None,
+        ModelAttention::Full(None),
+    );
     check("dense DiT forward", &out.velocity, get(&io, "fwd_velocity"));
 
-    let clean = get(&io, "fm_clean");
-    let sigmas: Vec<f64> = get(&io, "fm_sigmas")
-        .to_vec1::<f32>()
-        .unwrap()
-        .into_iter()
-        .map(f64::from)
-        .collect();
-    let fb = flow_batch(clean, 2, &sigmas, get(&io, "fm_noise")).unwrap();
-    let out = model
-        .forward(
-            &DitInput {
-                latents: &fb.latents,
-                cond_mask: &fb.cond_mask,
-                sigma: &fb.sigma,
-                positions: &positions,
-                text: &text,
-                actions: None,
-                routed_scale: 1.0,
-            },
-            ModelAttention::Full(None),
-        )
-        .unwrap();
+    let (fb, out) = flow_case(&model, &io, 2, (&text, None), 1.0);
     assert!(model.moe_balance_loss(&out.routing).unwrap().is_none());
     let loss = flow_loss(&out.velocity, &fb.target, &fb.loss_mask).unwrap();
     check(
@@ -406,16 +396,10 @@ fn dense_dit_with_text_embeddings_forward_and_gradients_match_the_twin() {
     );
     let grads = loss.backward().unwrap();
     check_grads("dense DiT", model.params().varmap(), &grads, &io);
-    let names: BTreeSet<String> = model
-        .params()
-        .varmap()
-        .data()
-        .lock()
-        .unwrap()
-        .keys()
-        .cloned()
-        .collect();
-    assert_eq!(names, names_in(&dir().join("dit_dense/model.safetensors")));
+    assert_eq!(
+        names_of(model.params().varmap()),
+        names_in(&dir().join("dit_dense/model.safetensors"))
+    );
 }
 
 #[test]
@@ -513,27 +497,8 @@ fn pixel_unet_step_and_rollout_match_the_twin() {
     let av = get(&io, "action_video");
     let joints = get(&io, "joints");
     let (m, f) = (av.dim(0).unwrap(), av.dim(1).unwrap());
-    let videos: Vec<Vec<u8>> = (0..m)
-        .map(|k| {
-            av.get(k)
-                .unwrap()
-                .flatten_all()
-                .unwrap()
-                .to_vec1::<u8>()
-                .unwrap()
-        })
-        .collect();
-    let rows: Vec<Vec<f32>> = (0..m)
-        .map(|k| {
-            joints
-                .get(k)
-                .unwrap()
-                .flatten_all()
-                .unwrap()
-                .to_vec1::<f32>()
-                .unwrap()
-        })
-        .collect();
+    let videos: Vec<Vec<u8>> = rows_of(av);
+    let rows: Vec<Vec<f32>> = rows_of(joints);
     let candidates: Vec<PixelCandidate<'_>> = videos
         .iter()
         .zip(&rows)
@@ -564,11 +529,11 @@ fn pixel_unet_step_and_rollout_match_the_twin() {
     for (k, frames) in got.into_iter().enumerate() {
         let frames = frames.expect("every candidate is emitted");
         assert_eq!(frames.len(), f);
+        let twin_frames: Vec<Vec<u8>> = rows_of(&twin.get(k).unwrap());
         for (t, frame) in frames.iter().enumerate() {
-            let expected = twin.get(k).unwrap().get(t).unwrap();
-            let expected = expected.flatten_all().unwrap().to_vec1::<u8>().unwrap();
+            let expected = &twin_frames[t];
             assert_eq!(frame.len(), expected.len());
-            for (i, (&a, &b)) in frame.iter().zip(&expected).enumerate() {
+            for (i, (&a, &b)) in frame.iter().zip(expected).enumerate() {
                 let e = (i32::from(a) - i32::from(b)).abs();
                 worst = worst.max(e);
                 off_by_one += usize::from(e == 1);

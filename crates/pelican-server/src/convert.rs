@@ -9,6 +9,11 @@ use pelican_engine::ranking::{
 use pelican_proto::v1;
 use pelican_stats::{Correlation, Interval, MetricInterval, RankingIntervals, RankingMetrics};
 
+/// A duration in milliseconds, as the API's timings carry it.
+pub fn ms(d: std::time::Duration) -> f64 {
+    d.as_secs_f64() * 1e3
+}
+
 /// `RankPoliciesRequest` -> the engine's validated request.
 pub fn rank_request(
     request: v1::RankPoliciesRequest,

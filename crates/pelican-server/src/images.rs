@@ -4,8 +4,8 @@
 
 use std::io::Cursor;
 
-use pelican_engine::ValidationError;
 use pelican_engine::validation::FieldPath;
+use pelican_engine::{EngineError, ValidationError};
 use pelican_models::evaluator::RgbFrame;
 use pelican_proto::v1;
 
@@ -132,6 +132,35 @@ pub fn encode(
         }
     };
     Ok(v1::Image { data: Some(data) })
+}
+
+/// Encodes predicted or rendered frames in the requested wire format.
+pub fn encode_frames(
+    frames: Vec<image::RgbImage>,
+    format: v1::ImageFormat,
+) -> Result<Vec<v1::Image>, EngineError> {
+    frames
+        .into_iter()
+        .map(|f| {
+            let (w, h) = f.dimensions();
+            encode(w, h, f.into_raw(), format).map_err(EngineError::Internal)
+        })
+        .collect()
+}
+
+/// The required first frame of a request at `field`, decoded within the default budget.
+pub fn decode_initial_frame(
+    field: &FieldPath,
+    frame: Option<v1::Image>,
+) -> Result<image::RgbImage, EngineError> {
+    let frame = frame.ok_or_else(|| EngineError::Invalid(field.error("is required")))?;
+    let frame = decode(
+        field,
+        &frame,
+        &mut DecodeBudget::new(DEFAULT_DECODED_BUDGET),
+    )?;
+    image::RgbImage::from_raw(frame.width as u32, frame.height as u32, frame.data)
+        .ok_or_else(|| EngineError::Internal("initial frame buffer size".into()))
 }
 
 #[cfg(test)]

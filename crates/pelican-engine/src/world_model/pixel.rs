@@ -170,26 +170,14 @@ impl WorldModelBackbone for PixelBackbone {
         let rollout_started = Instant::now();
         let mut stopped_by_emit: Option<EngineError> = None;
         let result = self.model.rollout(&pixel_request, &options, &mut |done| {
-            let frames = done
-                .frames
-                .into_iter()
-                .map(|raw| {
-                    RgbImage::from_raw(s, s, raw).ok_or(WorldModelError::Input {
-                        field: "frames",
-                        reason: "a predicted frame has the wrong size".into(),
-                    })
-                })
-                .collect::<Result<Vec<_>, _>>()?;
+            let frames = frames_from_raw(s, done.frames).ok_or(WorldModelError::Input {
+                field: "frames",
+                reason: "a predicted frame has the wrong size".into(),
+            })?;
             let finished = FinishedCandidate {
                 index: done.index,
                 frames,
-                timings: RolloutTimings {
-                    queued,
-                    render,
-                    encode: Duration::ZERO,
-                    rollout: rollout_started.elapsed(),
-                    decode: Duration::ZERO,
-                },
+                timings: pixel_timings(queued, render, rollout_started),
             };
             emit(finished).map_err(|e| {
                 stopped_by_emit = Some(e);
@@ -235,23 +223,30 @@ impl WorldModelBackbone for PixelBackbone {
             .continue_session(state, &chunk, job.rows.len(), job.task, &options)
             .map_err(rollout_error)?;
         let s = self.model.config().frame_size as u32;
-        let frames = raw
-            .into_iter()
-            .map(|raw| {
-                RgbImage::from_raw(s, s, raw).ok_or_else(|| {
-                    EngineError::Internal("a predicted frame has the wrong size".into())
-                })
-            })
-            .collect::<Result<Vec<_>, _>>()?;
+        let frames = frames_from_raw(s, raw)
+            .ok_or_else(|| EngineError::Internal("a predicted frame has the wrong size".into()))?;
         Ok(ChunkFrames {
             frames,
-            timings: RolloutTimings {
-                queued,
-                render,
-                encode: Duration::ZERO,
-                rollout: rollout_started.elapsed(),
-                decode: Duration::ZERO,
-            },
+            timings: pixel_timings(queued, render, rollout_started),
         })
+    }
+}
+
+/// The model's `s` x `s` RGB8 frames as images; `None` if one has the wrong size.
+fn frames_from_raw(s: u32, raw: Vec<Vec<u8>>) -> Option<Vec<RgbImage>> {
+    raw.into_iter()
+        .map(|raw| RgbImage::from_raw(s, s, raw))
+        .collect()
+}
+
+/// A pixel rollout's timings: no tokenizer, so no encode or decode stage; the rollout runs
+/// from `rollout_started` to now.
+fn pixel_timings(queued: Duration, render: Duration, rollout_started: Instant) -> RolloutTimings {
+    RolloutTimings {
+        queued,
+        render,
+        encode: Duration::ZERO,
+        rollout: rollout_started.elapsed(),
+        decode: Duration::ZERO,
     }
 }

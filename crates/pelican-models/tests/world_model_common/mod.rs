@@ -74,9 +74,12 @@ pub fn random_clip(b: usize, t_lat: usize, h: usize, w: usize, seed: u64) -> Cli
 }
 
 pub fn max_abs_diff(a: &Tensor, b: &Tensor) -> f32 {
-    (a - b)
-        .expect("sub")
-        .abs()
+    max_abs(&(a - b).expect("sub"))
+}
+
+/// Largest absolute value of an f32 tensor.
+pub fn max_abs(t: &Tensor) -> f32 {
+    t.abs()
         .expect("abs")
         .flatten_all()
         .expect("flat")

@@ -45,13 +45,19 @@ pub fn robot<'a>(
     field: &FieldPath,
     name: &str,
 ) -> Result<&'a Robot, EngineError> {
+    check_robot_name(field, name)?;
+    emb.robot(field, name)
+}
+
+/// A robot name at `field` is at most [`MAX_ROBOT_NAME_BYTES`] long.
+pub fn check_robot_name(field: &FieldPath, name: &str) -> Result<(), EngineError> {
     if name.len() > MAX_ROBOT_NAME_BYTES {
         return Err(EngineError::Invalid(field.error(format!(
             "must be at most {MAX_ROBOT_NAME_BYTES} bytes, got {}",
             name.len()
         ))));
     }
-    emb.robot(field, name)
+    Ok(())
 }
 
 fn summary(robot: &Robot) -> v1::RobotSummary {
@@ -164,15 +170,8 @@ pub fn render(
             .map_err(|e| EngineError::Internal(format!("projecting validated rows: {e}")))?;
         behind.push(pixels.iter().filter(|p| p.is_none()).count() as u32);
     }
-    let frames = frames
-        .into_iter()
-        .map(|f| {
-            let (w, h) = f.dimensions();
-            images::encode(w, h, f.into_raw(), format).map_err(EngineError::Internal)
-        })
-        .collect::<Result<Vec<_>, _>>()?;
     Ok(v1::RenderActionVideoResponse {
-        frames,
+        frames: images::encode_frames(frames, format)?,
         points_behind_camera: behind,
     })
 }

@@ -14,10 +14,11 @@ use pelican_engine::validation::FieldPath;
 use pelican_proto::v1;
 use tonic::{Request, Response, Status, Streaming};
 
-use crate::images::{self, DecodeBudget};
-use crate::services::embodiments::MAX_ROBOT_NAME_BYTES;
+use crate::convert::{self, ms};
+use crate::images;
+use crate::services::embodiments::check_robot_name;
 use crate::services::rollouts::image_format;
-use crate::{convert, deadline, observe, status};
+use crate::{deadline, observe, status};
 
 #[derive(Debug, Clone)]
 pub struct ImaginationService {
@@ -49,25 +50,8 @@ fn open_input(open: v1::SessionOpen) -> Result<(SessionInput, v1::ImageFormat), 
     } = open;
     let root = FieldPath::root("open");
     let format = image_format("open.frame_format", frame_format)?;
-    if robot.len() > MAX_ROBOT_NAME_BYTES {
-        return Err(root
-            .field("robot")
-            .error(format!(
-                "must be at most {MAX_ROBOT_NAME_BYTES} bytes, got {}",
-                robot.len()
-            ))
-            .into());
-    }
-    let frame_field = root.field("initial_frame");
-    let frame =
-        initial_frame.ok_or_else(|| EngineError::Invalid(frame_field.error("is required")))?;
-    let frame = images::decode(
-        &frame_field,
-        &frame,
-        &mut DecodeBudget::new(images::DEFAULT_DECODED_BUDGET),
-    )?;
-    let frame = image::RgbImage::from_raw(frame.width as u32, frame.height as u32, frame.data)
-        .ok_or_else(|| EngineError::Internal("initial frame buffer size".into()))?;
+    check_robot_name(&root.field("robot"), &robot)?;
+    let frame = images::decode_initial_frame(&root.field("initial_frame"), initial_frame)?;
     let camera_field = root.field("camera");
     let camera = camera.ok_or_else(|| EngineError::Invalid(camera_field.error("is required")))?;
     let camera = convert::camera(&camera_field, camera)?;
@@ -119,14 +103,7 @@ fn chunk_message(
         timings,
         scoring,
     } = outcome;
-    let frames = frames
-        .into_iter()
-        .map(|f| {
-            let (w, h) = f.dimensions();
-            images::encode(w, h, f.into_raw(), format).map_err(EngineError::Internal)
-        })
-        .collect::<Result<Vec<_>, _>>()?;
-    let ms = |d: std::time::Duration| d.as_secs_f64() * 1e3;
+    let frames = images::encode_frames(frames, format)?;
     let scores = scores.map(|s| v1::SessionScores {
         scores: Some(v1::Scores {
             q: s.score.q,

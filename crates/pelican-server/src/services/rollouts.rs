@@ -15,9 +15,10 @@ use pelican_engine::world_model::{
 use pelican_proto::v1;
 use tonic::{Request, Response, Status};
 
-use crate::images::{self, DecodeBudget};
-use crate::services::embodiments::MAX_ROBOT_NAME_BYTES;
-use crate::{convert, deadline, observe, status};
+use crate::convert::{self, ms};
+use crate::images;
+use crate::services::embodiments::check_robot_name;
+use crate::{deadline, observe, status};
 
 #[derive(Debug, Clone)]
 pub struct RolloutsService {
@@ -118,15 +119,7 @@ impl RolloutsWire {
             seed,
             sampling_steps,
         } = self;
-        let robot_field = FieldPath::root("robot");
-        if robot.len() > MAX_ROBOT_NAME_BYTES {
-            return Err(robot_field
-                .error(format!(
-                    "must be at most {MAX_ROBOT_NAME_BYTES} bytes, got {}",
-                    robot.len()
-                ))
-                .into());
-        }
+        check_robot_name(&FieldPath::root("robot"), &robot)?;
         let candidates_field = FieldPath::root("candidates");
         if candidates.len() > MAX_CANDIDATES {
             return Err(candidates_field
@@ -136,16 +129,7 @@ impl RolloutsWire {
                 ))
                 .into());
         }
-        let frame_field = FieldPath::root("initial_frame");
-        let frame =
-            initial_frame.ok_or_else(|| EngineError::Invalid(frame_field.error("is required")))?;
-        let frame = images::decode(
-            &frame_field,
-            &frame,
-            &mut DecodeBudget::new(images::DEFAULT_DECODED_BUDGET),
-        )?;
-        let frame = image::RgbImage::from_raw(frame.width as u32, frame.height as u32, frame.data)
-            .ok_or_else(|| EngineError::Internal("initial frame buffer size".into()))?;
+        let frame = images::decode_initial_frame(&FieldPath::root("initial_frame"), initial_frame)?;
         let camera_field = FieldPath::root("camera");
         let camera =
             camera.ok_or_else(|| EngineError::Invalid(camera_field.error("is required")))?;
@@ -173,17 +157,9 @@ fn candidate_message(
         frames,
         timings,
     } = candidate;
-    let frames = frames
-        .into_iter()
-        .map(|f| {
-            let (w, h) = f.dimensions();
-            images::encode(w, h, f.into_raw(), format).map_err(EngineError::Internal)
-        })
-        .collect::<Result<Vec<_>, _>>()?;
-    let ms = |d: std::time::Duration| d.as_secs_f64() * 1e3;
     Ok(v1::RolloutCandidate {
         candidate_index: index as u32,
-        frames,
+        frames: images::encode_frames(frames, format)?,
         timings: Some(v1::StageTimings {
             render_ms: ms(timings.render),
             encode_ms: ms(timings.encode),

@@ -1,7 +1,7 @@
 //! `pelican.v1.Selection`: SelectAction, Best-of-N selection (report Sec. 4.7) on the world
 //! model and evaluator backends.
 
-use std::time::{Duration, Instant};
+use std::time::Instant;
 
 use pelican_engine::EngineError;
 use pelican_engine::components::Component;
@@ -12,8 +12,9 @@ use pelican_engine::world_model::ValidGenerateRollouts;
 use pelican_proto::v1;
 use tonic::{Request, Response, Status};
 
+use crate::convert::{self, ms};
 use crate::services::rollouts::{RolloutsWire, image_format};
-use crate::{convert, deadline, images, observe, status};
+use crate::{deadline, images, observe, status};
 
 #[derive(Debug, Clone)]
 pub struct SelectionService {
@@ -122,10 +123,6 @@ pub fn select_request(
             frame_format,
         },
     ))
-}
-
-fn ms(d: Duration) -> f64 {
-    d.as_secs_f64() * 1e3
 }
 
 fn response(
