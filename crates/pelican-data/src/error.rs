@@ -17,6 +17,9 @@ pub enum DataError {
     /// The caller asked for something the format cannot hold.
     #[error("`{field}`: {reason}")]
     Invalid { field: &'static str, reason: String },
+    /// A LeRobot dataset was refused (file, episode and field named).
+    #[error(transparent)]
+    LeRobot(#[from] crate::lerobot::LeRobotError),
 }
 
 /// Result of this crate.

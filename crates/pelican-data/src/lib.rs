@@ -8,6 +8,8 @@
 //! - [`checklist`]: [`Checklist`], a task's success criteria and failure modes.
 //! - [`episodes`]: the `episodes-v1` dataset (manifest, packed tensors, writer, readers,
 //!   validation); its format is documented on that module.
+//! - [`lerobot`]: LeRobot datasets (v2.x and v3.0 readers, the mapping file, the v3.0
+//!   writer); its layout is documented in docs/lerobot.md.
 //! - [`checkpoint`]: file names of the model checkpoint folders.
 //! - [`interval`]: [`Interval`], a closed interval (statistics, reports, the API).
 
@@ -16,6 +18,7 @@ pub mod checkpoint;
 pub mod episodes;
 pub mod error;
 pub mod interval;
+pub mod lerobot;
 
 pub use checklist::Checklist;
 pub use episodes::{

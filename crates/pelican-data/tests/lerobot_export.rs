@@ -1,0 +1,388 @@
+//! The v3.0 writer: what it writes reads back exactly (our reader), loads in LeRobot itself
+//! (fixtures/lerobot/roundtrip/: a dataset this writer produced, `expected.json` and
+//! `frames.safetensors` what lerobot 0.4.4's `LeRobotDataset` read from it, recorded by
+//! tools/fixtures/lerobot/gen_lerobot_fixtures.py --roundtrip), and a failed export leaves
+//! nothing behind.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+use image::RgbImage;
+use pelican_data::lerobot::{
+    CameraFeature, EncodeOptions, EpisodeInput, LeRobotDataset, LeRobotWriter, NumericDtype,
+    NumericFeature, ReadOptions, VideoCodec, WriterSpec,
+};
+use serde_json::Value;
+
+const CAMERA: &str = "observation.images.front";
+const LENGTHS: [usize; 3] = [5, 3, 6];
+const TASKS: [&str; 2] = ["put the red cube on the plate", "stack the cubes"];
+const JOINTS: usize = 7;
+/// Smallest PSNR (dB) of the exported frames against their source, H.264 at crf 18.
+const MIN_PSNR_DB: f64 = 30.0;
+
+fn roundtrip_dir() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/lerobot/roundtrip")
+}
+
+fn spec(codec: VideoCodec) -> WriterSpec {
+    let num = |name: &str, width: usize, dtype| NumericFeature {
+        name: name.to_string(),
+        width,
+        names: (width > 1).then(|| (0..width).map(|j| format!("joint_{j}")).collect()),
+        dtype,
+    };
+    WriterSpec {
+        fps: 4,
+        robot_type: Some("franka_panda".into()),
+        features: vec![
+            num("action", JOINTS, NumericDtype::Float32),
+            num("observation.state", JOINTS, NumericDtype::Float32),
+            num("pelican.q", 1, NumericDtype::Float32),
+            num("next.success", 1, NumericDtype::Bool),
+        ],
+        cameras: vec![CameraFeature {
+            key: CAMERA.into(),
+            width: 64,
+            height: 48,
+        }],
+        episode_fields: vec!["success".into(), "seed".into()],
+        encode: EncodeOptions {
+            codec,
+            ..EncodeOptions::default()
+        },
+    }
+}
+
+fn value(e: usize, t: usize, j: usize) -> f32 {
+    ((0.31 * t as f64 + 0.7 * j as f64 + e as f64).sin() * 1.5) as f32
+}
+
+fn frame(e: usize, t: usize) -> RgbImage {
+    RgbImage::from_fn(64, 48, |x, y| {
+        let inside =
+            (x as usize).abs_diff(8 + 6 * t + 5 * e) < 6 && (y as usize).abs_diff(20 + 2 * t) < 6;
+        if inside {
+            image::Rgb([220, 50 + 60 * e as u8, 40])
+        } else {
+            image::Rgb([(40 + 2 * x) as u8, (50 + 3 * y) as u8, 100 + 40 * e as u8])
+        }
+    })
+}
+
+struct Ep {
+    task: &'static str,
+    columns: BTreeMap<String, Vec<f32>>,
+    frames: BTreeMap<String, Vec<RgbImage>>,
+    fields: BTreeMap<String, f64>,
+}
+
+fn episodes() -> Vec<Ep> {
+    LENGTHS
+        .iter()
+        .enumerate()
+        .map(|(e, &n)| {
+            let mut columns = BTreeMap::new();
+            columns.insert(
+                "action".to_string(),
+                (0..n)
+                    .flat_map(|t| (0..JOINTS).map(move |j| value(e, t + 1, j)))
+                    .collect(),
+            );
+            columns.insert(
+                "observation.state".to_string(),
+                (0..n)
+                    .flat_map(|t| (0..JOINTS).map(move |j| value(e, t, j)))
+                    .collect(),
+            );
+            columns.insert(
+                "pelican.q".to_string(),
+                (0..n).map(|t| 0.1 * t as f32 + 0.25 * e as f32).collect(),
+            );
+            let success = e != 1;
+            columns.insert(
+                "next.success".to_string(),
+                (0..n)
+                    .map(|t| f32::from(u8::from(success && t == n - 1)))
+                    .collect(),
+            );
+            let frames =
+                BTreeMap::from([(CAMERA.to_string(), (0..n).map(|t| frame(e, t)).collect())]);
+            let fields = BTreeMap::from([
+                ("success".to_string(), f64::from(u8::from(success))),
+                ("seed".to_string(), 1000.0 + e as f64),
+            ]);
+            Ep {
+                task: TASKS[e % 2],
+                columns,
+                frames,
+                fields,
+            }
+        })
+        .collect()
+}
+
+fn write(dir: &Path, codec: VideoCodec) -> PathBuf {
+    let mut w = LeRobotWriter::create(dir, spec(codec)).unwrap();
+    for ep in episodes() {
+        w.add_episode(&EpisodeInput {
+            task: ep.task,
+            length: ep.columns["pelican.q"].len(),
+            columns: &ep.columns,
+            frames: &ep.frames,
+            fields: &ep.fields,
+        })
+        .unwrap();
+    }
+    w.finish().unwrap()
+}
+
+fn psnr(a: &[u8], b: &[u8]) -> f64 {
+    let mse = a
+        .iter()
+        .zip(b)
+        .map(|(x, y)| (*x as f64 - *y as f64).powi(2))
+        .sum::<f64>()
+        / a.len() as f64;
+    10.0 * (255.0f64 * 255.0 / mse.max(1e-12)).log10()
+}
+
+/// Our reading of a written dataset agrees with what was written.
+fn check_readback(dir: &Path) {
+    let ds = LeRobotDataset::open(dir).unwrap();
+    assert_eq!(ds.info().codebase_version, "v3.0");
+    let inputs = episodes();
+    assert_eq!(ds.episodes().len(), inputs.len());
+    let mut from = 0u64;
+    for (i, ep) in inputs.iter().enumerate() {
+        let n = LENGTHS[i];
+        let meta = &ds.episodes()[i];
+        assert_eq!(
+            (meta.from_index, meta.to_index, meta.length),
+            (from, from + n as u64, n)
+        );
+        assert_eq!(meta.tasks, [ep.task]);
+        assert_eq!(meta.fields["success"], ep.fields["success"]);
+        assert_eq!(meta.fields["seed"], ep.fields["seed"]);
+        let read = ds
+            .read_episode(
+                i,
+                &ReadOptions {
+                    cameras: vec![CAMERA.into()],
+                    ..ReadOptions::default()
+                },
+            )
+            .unwrap();
+        for (name, values) in &ep.columns {
+            let ours: Vec<f32> = read.columns[name]
+                .values
+                .iter()
+                .map(|&v| v as f32)
+                .collect();
+            assert_eq!(&ours, values, "episode {i} column {name}");
+        }
+        for (k, (got, want)) in read.frames[CAMERA]
+            .iter()
+            .zip(&ep.frames[CAMERA])
+            .enumerate()
+        {
+            let p = psnr(got.as_raw(), want.as_raw());
+            assert!(p > MIN_PSNR_DB, "episode {i} frame {k}: PSNR {p:.1} dB");
+        }
+        from += n as u64;
+    }
+}
+
+#[test]
+fn h264_export_reads_back_exactly() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = write(&tmp.path().join("out"), VideoCodec::H264);
+    check_readback(&dir);
+    // nothing else beside it
+    let names: Vec<_> = std::fs::read_dir(tmp.path())
+        .unwrap()
+        .map(|e| e.unwrap().file_name())
+        .collect();
+    assert_eq!(names, ["out"]);
+}
+
+#[test]
+fn av1_export_reads_back_exactly() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = write(&tmp.path().join("out"), VideoCodec::Av1);
+    check_readback(&dir);
+    let info: Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("meta/info.json")).unwrap())
+            .unwrap();
+    assert_eq!(info["features"][CAMERA]["info"]["video.codec"], "av1");
+}
+
+#[test]
+fn lerobot_loads_what_pelican_wrote() {
+    let dir = roundtrip_dir();
+    let exp: Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("expected.json")).unwrap()).unwrap();
+    assert_eq!(exp["lerobot"], "0.4.4");
+    assert_eq!(exp["codebase_version"], "v3.0");
+    let inputs = episodes();
+    // episode boundaries and tasks, exactly
+    let eps = exp["episodes"].as_array().unwrap();
+    assert_eq!(eps.len(), LENGTHS.len());
+    let mut from = 0;
+    for (i, e) in eps.iter().enumerate() {
+        assert_eq!(e["length"].as_u64().unwrap() as usize, LENGTHS[i]);
+        assert_eq!(e["from_index"].as_u64().unwrap(), from);
+        assert_eq!(e["to_index"].as_u64().unwrap(), from + LENGTHS[i] as u64);
+        assert_eq!(e["tasks"][0], inputs[i].task);
+        from += LENGTHS[i] as u64;
+    }
+    // every row LeRobot returned, exactly
+    let rows = exp["rows"].as_array().unwrap();
+    assert_eq!(rows.len(), LENGTHS.iter().sum::<usize>());
+    let bytes = std::fs::read(dir.join("frames.safetensors")).unwrap();
+    let st = safetensors::SafeTensors::deserialize(&bytes).unwrap();
+    let theirs = st.tensor(CAMERA).unwrap();
+    assert_eq!(theirs.shape(), [rows.len(), 48, 64, 3]);
+    let ours = LeRobotDataset::open(&dir.join("dataset")).unwrap();
+    let size = 48 * 64 * 3;
+    let mut r = 0;
+    for (i, ep) in inputs.iter().enumerate() {
+        let read = ours
+            .read_episode(
+                i,
+                &ReadOptions {
+                    cameras: vec![CAMERA.into()],
+                    ..ReadOptions::default()
+                },
+            )
+            .unwrap();
+        for t in 0..LENGTHS[i] {
+            let x = &rows[r];
+            assert_eq!(x["episode_index"].as_u64().unwrap() as usize, i);
+            assert_eq!(x["frame_index"].as_u64().unwrap() as usize, t);
+            assert_eq!(x["timestamp"].as_f64().unwrap() as f32, t as f32 / 4.0);
+            assert_eq!(x["task"], ep.task);
+            for name in ["action", "observation.state", "pelican.q", "next.success"] {
+                let w = ep.columns[name].len() / LENGTHS[i];
+                let want = &ep.columns[name][t * w..(t + 1) * w];
+                let got: Vec<f32> = x[name]
+                    .as_array()
+                    .unwrap()
+                    .iter()
+                    .map(|v| v.as_f64().unwrap() as f32)
+                    .collect();
+                assert_eq!(got, want, "row {r} column {name}");
+            }
+            // LeRobot's decode of the committed file against ours, and against the source
+            let lerobot = &theirs.data()[r * size..(r + 1) * size];
+            let max = lerobot
+                .iter()
+                .zip(read.frames[CAMERA][t].as_raw())
+                .map(|(a, b)| a.abs_diff(*b))
+                .max()
+                .unwrap();
+            assert!(
+                max <= 1,
+                "row {r}: LeRobot's frame differs from ours by {max}"
+            );
+            let p = psnr(lerobot, ep.frames[CAMERA][t].as_raw());
+            assert!(
+                p > MIN_PSNR_DB,
+                "row {r}: PSNR {p:.1} dB against the source"
+            );
+            r += 1;
+        }
+    }
+}
+
+#[test]
+fn refused_episode_leaves_nothing_behind() {
+    let tmp = tempfile::tempdir().unwrap();
+    let target = tmp.path().join("out");
+    let mut inputs = episodes();
+    inputs[1].columns.get_mut("action").unwrap()[2 * JOINTS + 4] = f32::NAN;
+    let mut w = LeRobotWriter::create(&target, spec(VideoCodec::H264)).unwrap();
+    let mut errors = Vec::new();
+    for ep in &inputs {
+        let r = w.add_episode(&EpisodeInput {
+            task: ep.task,
+            length: ep.columns["pelican.q"].len(),
+            columns: &ep.columns,
+            frames: &ep.frames,
+            fields: &ep.fields,
+        });
+        if let Err(e) = r {
+            errors.push(e.to_string());
+            break;
+        }
+    }
+    drop(w);
+    assert_eq!(errors.len(), 1);
+    assert!(
+        errors[0].contains("episode 1")
+            && errors[0].contains("`action`")
+            && errors[0].contains("frame 2, element 4"),
+        "{}",
+        errors[0]
+    );
+    assert_eq!(
+        std::fs::read_dir(tmp.path()).unwrap().count(),
+        0,
+        "no partial folder left"
+    );
+}
+
+#[test]
+fn shapes_and_targets_are_checked() {
+    let tmp = tempfile::tempdir().unwrap();
+    std::fs::create_dir(tmp.path().join("exists")).unwrap();
+    let msg = LeRobotWriter::create(&tmp.path().join("exists"), spec(VideoCodec::H264))
+        .unwrap_err()
+        .to_string();
+    assert!(msg.contains("already exists"), "{msg}");
+    let mut w = LeRobotWriter::create(&tmp.path().join("out"), spec(VideoCodec::H264)).unwrap();
+    let mut ep = episodes().remove(0);
+    ep.frames.get_mut(CAMERA).unwrap().pop();
+    let msg = w
+        .add_episode(&EpisodeInput {
+            task: ep.task,
+            length: 5,
+            columns: &ep.columns,
+            frames: &ep.frames,
+            fields: &ep.fields,
+        })
+        .unwrap_err()
+        .to_string();
+    assert!(
+        msg.contains(CAMERA) && msg.contains("4 frames for an episode of length 5"),
+        "{msg}"
+    );
+    let mut ep = episodes().remove(0);
+    ep.columns.get_mut("observation.state").unwrap().pop();
+    let msg = w
+        .add_episode(&EpisodeInput {
+            task: ep.task,
+            length: 5,
+            columns: &ep.columns,
+            frames: &ep.frames,
+            fields: &ep.fields,
+        })
+        .unwrap_err()
+        .to_string();
+    assert!(
+        msg.contains("observation.state") && msg.contains("expected shape [5, 7]"),
+        "{msg}"
+    );
+}
+
+/// Writes the dataset of fixtures/lerobot/roundtrip/dataset (run by hand, then
+/// `gen_lerobot_fixtures.py --roundtrip` records LeRobot's reading of it).
+#[test]
+#[ignore = "writes the committed round-trip fixture"]
+fn write_roundtrip_fixture() {
+    let target = roundtrip_dir().join("dataset");
+    if target.exists() {
+        std::fs::remove_dir_all(&target).unwrap();
+    }
+    write(&target, VideoCodec::H264);
+}
