@@ -51,6 +51,7 @@ fn spec(codec: VideoCodec) -> WriterSpec {
             codec,
             ..EncodeOptions::default()
         },
+        info_extra: BTreeMap::new(),
     }
 }
 
@@ -385,4 +386,140 @@ fn write_roundtrip_fixture() {
         std::fs::remove_dir_all(&target).unwrap();
     }
     write(&target, VideoCodec::H264);
+}
+
+#[test]
+fn episodes_v1_exports_as_lerobot_v30() {
+    use pelican_data::Checklist;
+    use pelican_data::episodes::{
+        DatasetWriter, EpisodeRecord, Manifest, ManifestTask, UNIFIED_DIM,
+    };
+    use pelican_data::lerobot::{episodes_to_lerobot, slot_name};
+    const F: usize = 5;
+    let tmp = tempfile::tempdir().unwrap();
+    let src = tmp.path().join("episodes");
+    let n = 3;
+    let mut writer = DatasetWriter::create(&src, n, F, 16, 16, 2).unwrap();
+    let frames_of = |i: usize, k: u8| -> Vec<RgbImage> {
+        (0..F)
+            .map(|t| {
+                RgbImage::from_fn(16, 16, |x, y| {
+                    image::Rgb([(8 * x) as u8 + k, (8 * y) as u8, (40 * i + 20 * t) as u8])
+                })
+            })
+            .collect()
+    };
+    let unified_of = |i: usize| -> Vec<[f64; UNIFIED_DIM]> {
+        (0..F)
+            .map(|t| {
+                let mut row = [0.0; UNIFIED_DIM];
+                for (s, v) in row.iter_mut().enumerate().take(8) {
+                    *v = f64::from(value(i, t, s));
+                }
+                row
+            })
+            .collect()
+    };
+    for i in 0..n {
+        let joints: Vec<Vec<f64>> = (0..F)
+            .map(|t| vec![t as f64 * 0.5, i as f64 - 0.25])
+            .collect();
+        let (rgb, video) = (frames_of(i, 0), frames_of(i, 30));
+        writer
+            .write(
+                i,
+                &EpisodeRecord {
+                    seed: 77 + i as u64,
+                    policy: (i % 2) as u32,
+                    policy_name: ["a", "b"][i % 2],
+                    rgb: &rgb,
+                    action_video: &video,
+                    joints: &joints,
+                    unified: &unified_of(i),
+                    success: i != 1,
+                    progress: if i != 1 { 4 } else { 2 },
+                    valid: 1,
+                },
+            )
+            .unwrap();
+    }
+    writer
+        .finish(Manifest {
+            format: String::new(),
+            task: ManifestTask {
+                name: "pick".into(),
+                instruction: "pick up the cube".into(),
+                checklist: Checklist::default(),
+            },
+            robot: "franka_panda".into(),
+            camera: "tabletop".into(),
+            camera_spec: None,
+            width: 16,
+            height: 16,
+            frames: F,
+            fps: Some(4.0),
+            split: Some("test".into()),
+            seeds: Some([77, 80]),
+            policies: vec!["a".into(), "b".into()],
+            episodes: 0,
+            successes: 0,
+            generator: "pelican-data tests".into(),
+            extra: Default::default(),
+        })
+        .unwrap();
+    let out = tmp.path().join("lerobot");
+    let summary = episodes_to_lerobot(&src, &out, EncodeOptions::default(), None).unwrap();
+    assert_eq!((summary.episodes, summary.frames), (3, 15));
+    let ds = LeRobotDataset::open(&out).unwrap();
+    assert_eq!(ds.info().robot_type.as_deref(), Some("franka_panda"));
+    assert_eq!(
+        ds.info().features["action"].name_list().unwrap()[7],
+        slot_name(7)
+    );
+    assert_eq!(
+        ds.info().extra["pelican"]["policies"],
+        serde_json::json!(["a", "b"])
+    );
+    let key = "observation.images.tabletop";
+    for i in 0..n {
+        let e = ds
+            .read_episode(
+                i,
+                &ReadOptions {
+                    cameras: vec![key.into(), "pelican.action_video".into()],
+                    ..ReadOptions::default()
+                },
+            )
+            .unwrap();
+        assert_eq!(e.meta.tasks, ["pick up the cube"]);
+        assert_eq!(e.meta.fields["seed"], 77.0 + i as f64);
+        assert_eq!(e.meta.fields["policy"], (i % 2) as f64);
+        assert_eq!(e.meta.fields["success"], f64::from(u8::from(i != 1)));
+        let unified = unified_of(i);
+        for (t, row) in unified.iter().enumerate() {
+            let want: Vec<f64> = row.iter().map(|&v| v as f32 as f64).collect();
+            assert_eq!(e.columns["action"].row(t), want.as_slice());
+            assert_eq!(
+                e.columns["observation.joints"].row(t),
+                [t as f64 * 0.5, i as f64 - 0.25]
+            );
+            assert_eq!(
+                e.columns["next.success"].row(t)[0],
+                f64::from(u8::from(i != 1 && t == F - 1))
+            );
+        }
+        for (got, want) in e.frames[key].iter().zip(frames_of(i, 0)) {
+            assert!(psnr(got.as_raw(), want.as_raw()) > MIN_PSNR_DB);
+        }
+        for (got, want) in e.frames["pelican.action_video"]
+            .iter()
+            .zip(frames_of(i, 30))
+        {
+            assert!(psnr(got.as_raw(), want.as_raw()) > MIN_PSNR_DB);
+        }
+    }
+    // a second export to the same folder is refused, the first left intact
+    let err = episodes_to_lerobot(&src, &out, EncodeOptions::default(), None).unwrap_err();
+    assert!(err.to_string().contains("already exists"), "{err}");
+    assert!(LeRobotDataset::open(&out).is_ok());
 }

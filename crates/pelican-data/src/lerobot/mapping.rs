@@ -42,6 +42,16 @@ pub fn slot_index(name: &str) -> Option<usize> {
     }
 }
 
+/// Name of unified slot `i` (the inverse of [`slot_index`]).
+pub fn slot_name(i: usize) -> String {
+    let side = if i < SIDE_DIM { "left" } else { "right" };
+    match i % SIDE_DIM {
+        k @ 0..7 => format!("{side}.arm[{k}]"),
+        7 => format!("{side}.gripper"),
+        k => format!("{side}.hand[{}]", k - 8),
+    }
+}
+
 /// Units of the joint elements of a column.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
 #[serde(rename_all = "lowercase")]
@@ -515,4 +525,30 @@ fn map_column(map: &ColumnMap, episode: &Episode) -> Result<Vec<[f64; UNIFIED_DI
         out.push(row);
     }
     Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn slot_names_and_indices_are_inverse() {
+        for i in 0..UNIFIED_DIM {
+            assert_eq!(slot_index(&slot_name(i)), Some(i), "{}", slot_name(i));
+        }
+        assert_eq!(slot_name(0), "left.arm[0]");
+        assert_eq!(slot_name(7), "left.gripper");
+        assert_eq!(slot_name(13), "left.hand[5]");
+        assert_eq!(slot_name(14), "right.arm[0]");
+        for bad in [
+            "left.arm[7]",
+            "left.hand[6]",
+            "middle.gripper",
+            "left.arm",
+            "left.arm[x]",
+            "",
+        ] {
+            assert_eq!(slot_index(bad), None, "{bad}");
+        }
+    }
 }

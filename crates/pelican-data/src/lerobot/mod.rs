@@ -12,12 +12,14 @@
 //! - [`dataset`]: [`LeRobotDataset`], episode-by-episode reading.
 //! - [`encode`]: [`VideoEncoder`](encode::VideoEncoder), one camera's MP4 through libav*.
 //! - [`writer`]: [`LeRobotWriter`], a v3.0 dataset written atomically.
+//! - [`from_episodes`]: an `episodes-v1` dataset exported as v3.0.
 //! - [`mapping`]: [`Mapping`], the per-dataset TOML into the unified layout.
 
 pub mod dataset;
 pub mod encode;
 pub mod episodes;
 pub mod error;
+pub mod from_episodes;
 pub mod info;
 pub mod mapping;
 pub mod table;
@@ -28,8 +30,9 @@ pub use dataset::{Episode, LeRobotDataset, ReadOptions};
 pub use encode::{EncodeOptions, VideoCodec};
 pub use episodes::{EpisodeMeta, VideoSegment};
 pub use error::LeRobotError;
+pub use from_episodes::{ExportSummary, episodes_to_lerobot};
 pub use info::{Feature, Info, Layout};
-pub use mapping::{MappedEpisode, Mapping, slot_index};
+pub use mapping::{MappedEpisode, Mapping, slot_index, slot_name};
 pub use table::Column;
 pub use video::{DEFAULT_TOLERANCE_S, FrameQuery, decode_frames};
 pub use writer::{

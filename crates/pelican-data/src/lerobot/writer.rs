@@ -84,6 +84,8 @@ pub struct WriterSpec {
     pub episode_fields: Vec<String>,
     /// Video encoding.
     pub encode: EncodeOptions,
+    /// Further top-level keys of `meta/info.json` (LeRobot ignores keys it does not know).
+    pub info_extra: BTreeMap<String, serde_json::Value>,
 }
 
 /// One episode to write.
@@ -668,7 +670,7 @@ impl LeRobotWriter {
                 serde_json::json!({"dtype": "int64", "shape": [1], "names": null}),
             );
         }
-        serde_json::json!({
+        let mut info = serde_json::json!({
             "codebase_version": WRITTEN_VERSION,
             "robot_type": self.spec.robot_type,
             "total_episodes": self.entries.len(),
@@ -684,7 +686,11 @@ impl LeRobotWriter {
                 serde_json::Value::from("videos/{video_key}/chunk-{chunk_index:03d}/file-{file_index:03d}.mp4")
             },
             "features": features,
-        })
+        });
+        for (k, v) in &self.spec.info_extra {
+            info[k] = v.clone();
+        }
+        info
     }
 }
 
