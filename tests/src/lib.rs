@@ -1,10 +1,12 @@
 //! Helpers shared by the end-to-end tests in `tests/tests/`: a real pelican server on an
 //! ephemeral loopback port, in-process, with a handle that shuts it down gracefully, and the
-//! tiny model [`fixtures`] the model RPCs are tested with, and a [`gate`] that holds a real
-//! backbone's work where a test wants it.
+//! tiny model [`fixtures`] the model RPCs are tested with, a [`gate`] that holds a real
+//! backbone's work where a test wants it, and a [`private_postgres`] server for the shared run
+//! store's tests.
 
 pub mod fixtures;
 pub mod gate;
+pub mod private_postgres;
 
 use std::net::SocketAddr;
 

@@ -13,7 +13,7 @@ use futures::StreamExt;
 use pelican_embodiment::registry::bundled_robots_dir;
 use pelican_engine::embodiment::Embodiments;
 use pelican_engine::evaluator::{EvaluatorHandle, EvaluatorQueueConfig};
-use pelican_engine::run_store::RunStore;
+use pelican_engine::run_store::{RunStore, SqliteStore};
 use pelican_engine::runs::RunManagerConfig;
 use pelican_engine::runs::pairwise::{PairwiseInputs, PairwiseOutcome, pairwise_stats};
 use pelican_engine::world_model::{WorldModelHandle, WorldModelQueueConfig};
@@ -228,7 +228,7 @@ async fn runs_stream_progress_finish_with_statistics_and_resume_after_cancel() {
     assert!(last.error.is_empty());
 
     // The numbers are those of the stored per-condition results.
-    let store = RunStore::open(&f.dir.path().join("store")).unwrap();
+    let store = SqliteStore::open(&f.dir.path().join("store")).unwrap();
     let results = store.results(&run_id).unwrap();
     assert_eq!(results.len() as u64, total);
     for (i, name) in POLICIES.iter().enumerate() {

@@ -20,6 +20,11 @@ pub struct Cli {
 pub enum Command {
     /// Serve the gRPC API (pelican.v1) until SIGINT or SIGTERM.
     Serve(ServeArgs),
+    /// Work on evaluation runs of a shared store (`--store postgres://...`): claim items under
+    /// a lease, imagine and judge them with this process's models, write each result once; and
+    /// serve the gRPC API on --addr (coordinators send interactive calls here with `pelican
+    /// serve --workers`). SIGTERM drains: no new claims, items in flight finish.
+    Worker(WorkerArgs),
     /// Ranking statistics between estimated and reference success rates of policies.
     Rank(RankArgs),
     /// Calibration of success scores against binary labels.
@@ -130,9 +135,12 @@ pub struct ImagineArgs {
     /// World-model checkpoint folder.
     #[arg(long)]
     pub world_model: PathBuf,
-    /// Output episode folder.
+    /// Output folder: an episode folder, or with `--format lerobot` a LeRobot dataset.
     #[arg(long)]
     pub out: PathBuf,
+    /// How the rollouts are written.
+    #[command(flatten)]
+    pub output: DatasetOutputArgs,
     /// Imagine only the first N episodes.
     #[arg(long)]
     pub limit: Option<usize>,
@@ -214,6 +222,9 @@ pub struct SimGenerateArgs {
     /// Output folder (must not hold a dataset yet).
     #[arg(long)]
     pub out: PathBuf,
+    /// How the episodes are written.
+    #[command(flatten)]
+    pub output: DatasetOutputArgs,
     /// One policy (ckpt_1..ckpt_5, candidate_sampler, near_miss) or `all` (round-robin mix).
     #[arg(long, default_value = "all")]
     pub policy: String,
@@ -223,6 +234,41 @@ pub struct SimGenerateArgs {
     /// Frame height (default: the camera's, 64).
     #[arg(long)]
     pub height: Option<u32>,
+}
+
+/// `--format` / `--video-codec` of the commands that write episode datasets.
+#[derive(Debug, Clone, Copy, clap::Args)]
+pub struct DatasetOutputArgs {
+    /// `episodes`: pelican's episodes-v1 folder. `lerobot`: a LeRobot v3.0 dataset (parquet
+    /// rows, MP4 videos, meta/) that lerobot's LeRobotDataset loads: columns `action` (the
+    /// 28-d unified rows, slot names as element names), `observation.joints`,
+    /// `next.success`, `next.done`, videos `observation.images.<camera>` and
+    /// `pelican.action_video`, episode fields success/progress/valid/policy/seed
+    /// (docs/lerobot.md). Written atomically: nothing is left at --out on failure.
+    #[arg(long, value_enum, default_value_t = DatasetFormat::Episodes)]
+    pub format: DatasetFormat,
+    /// Video codec of `--format lerobot`: `h264` (libx264) or `av1` (libaom; LeRobot records
+    /// AV1).
+    #[arg(long, value_enum, default_value_t = VideoCodecArg::H264)]
+    pub video_codec: VideoCodecArg,
+}
+
+/// Dataset formats pelican writes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum DatasetFormat {
+    /// pelican's episodes-v1.
+    Episodes,
+    /// LeRobot v3.0.
+    Lerobot,
+}
+
+/// Video codecs of LeRobot exports.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum VideoCodecArg {
+    /// H.264 (libx264).
+    H264,
+    /// AV1 (libaom).
+    Av1,
 }
 
 #[derive(Debug, clap::Args)]
@@ -397,6 +443,59 @@ pub struct ServeArgs {
     /// the path exists). Default: --data-dir.
     #[arg(long, value_name = "DIR", env = "PELICAN_SUITE_ROOT")]
     pub suite_root: Option<PathBuf>,
+    /// Where evaluation runs are stored. `postgres://USER[:PASSWORD]@HOST:PORT/DB`: a
+    /// PostgreSQL database shared by several `pelican serve` coordinators and `pelican worker`
+    /// processes; runs started here become work items that workers claim, and any coordinator
+    /// answers GetEvaluation / WatchEvaluation / CancelEvaluation for any run (the schema is
+    /// created or migrated on connect; a newer one is refused). `sqlite:DIR`, or not given:
+    /// `--data-dir`'s `runs.sqlite`, runs executed in this process.
+    #[arg(long, value_name = "URL", env = "PELICAN_STORE")]
+    pub store: Option<String>,
+}
+
+#[derive(Debug, clap::Args)]
+pub struct WorkerArgs {
+    /// The serve flags: models (--world-model, --evaluator, --models, ...), --device/--dtype,
+    /// --robots, --addr of the gRPC API this worker serves, and --store, which a worker needs
+    /// (postgres://...).
+    #[command(flatten)]
+    pub serve: ServeArgs,
+    /// This worker's name in claims and results (default: host name and process id).
+    #[arg(long, value_name = "NAME")]
+    pub worker_id: Option<String>,
+    /// Lease of a claimed item (e.g. `30s`, `500ms`): the worker renews it every third of it
+    /// while it works; a worker that stops (killed, paused) loses its items to others once it
+    /// expires. Longer than the longest stall a worker may have, shorter than the time you
+    /// accept an item to wait after its worker died.
+    #[arg(long, default_value = "30s", value_parser = parse_duration)]
+    pub lease: std::time::Duration,
+    /// Items judged at once.
+    #[arg(long, default_value_t = 2, value_parser = clap::value_parser!(u16).range(1..=64))]
+    pub concurrency: u16,
+    /// Wait between claims when there was nothing to claim.
+    #[arg(long, default_value = "500ms", value_parser = parse_duration)]
+    pub poll_interval: std::time::Duration,
+    /// On SIGTERM, how long items in flight may take to finish before they are released.
+    #[arg(long, default_value = "60s", value_parser = parse_duration)]
+    pub drain_timeout: std::time::Duration,
+}
+
+/// `30s`, `500ms`, `2m`, `1h 5m` (humantime), or plain seconds (`2.5`).
+pub fn parse_duration(text: &str) -> Result<std::time::Duration, String> {
+    if let Ok(seconds) = text.trim().parse::<f64>() {
+        if seconds.is_finite() && seconds > 0.0 {
+            return Ok(std::time::Duration::from_secs_f64(seconds));
+        }
+        return Err(format!(
+            "`{text}` must be a positive, finite number of seconds"
+        ));
+    }
+    let duration = humantime::parse_duration(text.trim())
+        .map_err(|e| format!("`{text}` is not a duration like 30s or 500ms: {e}"))?;
+    if duration.is_zero() {
+        return Err(format!("`{text}` must be longer than zero"));
+    }
+    Ok(duration)
 }
 
 /// `--device` / `--dtype`, one definition for every command that builds a model backend

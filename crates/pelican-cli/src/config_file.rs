@@ -9,9 +9,10 @@ use std::path::PathBuf;
 
 use crate::error::CliError;
 
-/// Expands `serve --config FILE` (or `--config=FILE`) into flags; other commands pass through.
+/// Expands `serve --config FILE` (or `--config=FILE`; `worker` takes the same file) into
+/// flags; other commands pass through.
 pub fn expand(args: Vec<OsString>) -> Result<Vec<OsString>, CliError> {
-    let Some(serve) = args.iter().position(|a| a == "serve") else {
+    let Some(serve) = args.iter().position(|a| a == "serve" || a == "worker") else {
         return Ok(args);
     };
     let mut rest: Vec<OsString> = args[serve + 1..].to_vec();

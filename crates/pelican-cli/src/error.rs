@@ -27,6 +27,9 @@ pub enum CliError {
     Data(#[from] pelican_data::DataError),
     #[error(transparent)]
     Server(#[from] pelican_server::ServerError),
+    /// The run store named by --store cannot be used (unreachable, bad URL, newer schema).
+    #[error(transparent)]
+    Store(#[from] pelican_engine::run_store::StoreError),
     #[error("cannot listen on {addr}: {source}")]
     Bind {
         addr: std::net::SocketAddr,

@@ -24,7 +24,8 @@
 //! - [`model_version`]: checkpoint identities (SHA-256 over files).
 //! - [`suite`]: evaluation suites in TOML ([`suite::ValidSuite`]): policies, episode datasets,
 //!   evaluator settings and CI gates, with errors naming the TOML key and the limit.
-//! - [`run_store`]: durable runs and per-item results in SQLite (WAL), so a killed run resumes
+//! - [`run_store`]: durable runs and per-item results behind one interface: SQLite (WAL, the
+//!   default) or PostgreSQL shared with workers (a work queue under leases), so a killed run resumes
 //!   with no lost and no duplicated result.
 //! - [`runs`]: evaluation runs (report Sec. 4.6): plan, judge, runner, statistics, gates,
 //!   reports and the run manager behind the Evaluation RPCs and `pelican eval`.

@@ -16,7 +16,7 @@ use futures::StreamExt;
 use pelican_engine::EngineError;
 use pelican_engine::evaluator::{EvaluatorHandle, EvaluatorPaths, EvaluatorQueueConfig};
 use pelican_engine::model_version::ModelVersion;
-use pelican_engine::run_store::{RunState, RunStore};
+use pelican_engine::run_store::{RunState, SqliteStore};
 use pelican_engine::runs::gates::GateOutcome;
 use pelican_engine::runs::manager::stored_summary;
 use pelican_engine::runs::pairwise::{
@@ -126,6 +126,7 @@ async fn local(args: &EvalArgs, backends: RunBackends) -> Result<(), CliError> {
             suite_root: None,
             concurrency: args.concurrency.max(1),
             max_duration: max_duration(args)?,
+            store: None,
         },
         backends,
     );
@@ -150,7 +151,7 @@ async fn local(args: &EvalArgs, backends: RunBackends) -> Result<(), CliError> {
     let data_dir = args.data_dir.clone();
     let run_id = id.clone();
     let (_, suite, summary) = tokio::task::spawn_blocking(move || {
-        let store = RunStore::open(&data_dir).map_err(EngineError::from)?;
+        let store = SqliteStore::open(&data_dir).map_err(EngineError::from)?;
         stored_summary(&store, &run_id)
     })
     .await

@@ -15,6 +15,7 @@ mod serve;
 mod sim;
 mod train;
 mod train_pixel;
+mod worker;
 mod world_model_data;
 
 use crate::cli::{Cli, Command};
@@ -23,6 +24,7 @@ use crate::error::CliError;
 pub fn run(cli: Cli) -> Result<(), CliError> {
     match cli.command {
         Command::Serve(args) => serve::run(args),
+        Command::Worker(args) => worker::run(args),
         Command::Rank(args) => rank::run(args),
         Command::Calibrate(args) => calibrate::run(args),
         Command::Evaluator(command) => evaluator::run(command),

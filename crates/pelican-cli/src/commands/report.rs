@@ -3,7 +3,7 @@
 //! wrote; works for finished, cancelled, failed and interrupted runs alike.
 
 use pelican_engine::EngineError;
-use pelican_engine::run_store::{DATABASE_FILE, RunStore};
+use pelican_engine::run_store::{DATABASE_FILE, SqliteStore};
 use pelican_engine::runs::manager::{check_run_id, stored_summary};
 
 use crate::cli::ReportArgs;
@@ -18,7 +18,7 @@ pub fn run(args: ReportArgs) -> Result<(), CliError> {
             reason: "no run store here (pass the --data-dir that `pelican eval` used)".into(),
         });
     }
-    let store = RunStore::open(&args.data_dir).map_err(EngineError::from)?;
+    let store = SqliteStore::open(&args.data_dir).map_err(EngineError::from)?;
     let (_, suite, summary) = stored_summary(&store, &args.run_id)?;
     let (report, manifest) = pelican_engine::runs::report::run_report(&summary, Some(&suite));
     let written = pelican_report::write_report(&args.out, &report, &manifest)?;

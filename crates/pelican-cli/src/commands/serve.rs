@@ -1,6 +1,7 @@
 //! `pelican serve`.
 
 use pelican_engine::evaluator::{EvaluatorHandle, EvaluatorPaths, EvaluatorQueueConfig};
+use pelican_engine::run_store::{PostgresStore, StoreLocation};
 use pelican_engine::world_model::{WorldModelHandle, WorldModelQueueConfig};
 use pelican_server::{Backends, ServerConfig};
 
@@ -9,33 +10,18 @@ use crate::error::CliError;
 
 pub fn run(args: ServeArgs) -> Result<(), CliError> {
     init_logging(args.log_format);
-    // TLS files first: a bad path should fail before minutes of model loading.
+    // TLS files and the run store first: a bad path or an unreachable database should fail
+    // before minutes of model loading.
     let tls = tls_config(&args)?;
+    let store = check_store(&args)?;
     let backends = load_backends(&args)?;
     let runtime = tokio::runtime::Builder::new_multi_thread()
         .enable_all()
         .build()
         .map_err(CliError::Runtime)?;
     runtime.block_on(async move {
-        let listener = tokio::net::TcpListener::bind(args.addr)
-            .await
-            .map_err(|source| CliError::Bind {
-                addr: args.addr,
-                source,
-            })?;
-        let config = ServerConfig {
-            max_message_bytes: args.max_message_bytes,
-            metrics_addr: args.metrics_addr,
-            auth_tokens: auth_tokens(&args)?,
-            tls,
-            runs: pelican_engine::runs::RunManagerConfig {
-                data_dir: args.data_dir.clone(),
-                suites_dir: args.suites.clone(),
-                suite_root: args.suite_root.clone(),
-                ..pelican_engine::runs::RunManagerConfig::default()
-            },
-            sessions: pelican_engine::session::SessionConfig::default(),
-        };
+        let listener = bind(args.addr).await?;
+        let config = server_config(&args, tls, store)?;
         pelican_server::serve(
             config,
             backends,
@@ -47,6 +33,49 @@ pub fn run(args: ServeArgs) -> Result<(), CliError> {
     })
 }
 
+pub(super) async fn bind(addr: std::net::SocketAddr) -> Result<tokio::net::TcpListener, CliError> {
+    tokio::net::TcpListener::bind(addr)
+        .await
+        .map_err(|source| CliError::Bind { addr, source })
+}
+
+/// The server settings of `serve` (and of `worker`, which serves the same API).
+pub(super) fn server_config(
+    args: &ServeArgs,
+    tls: Option<pelican_server::tls::TlsConfig>,
+    store: StoreLocation,
+) -> Result<ServerConfig, CliError> {
+    Ok(ServerConfig {
+        max_message_bytes: args.max_message_bytes,
+        metrics_addr: args.metrics_addr,
+        auth_tokens: auth_tokens(args)?,
+        tls,
+        runs: pelican_engine::runs::RunManagerConfig {
+            data_dir: args.data_dir.clone(),
+            suites_dir: args.suites.clone(),
+            suite_root: args.suite_root.clone(),
+            store: Some(store),
+            ..pelican_engine::runs::RunManagerConfig::default()
+        },
+        sessions: pelican_engine::session::SessionConfig::default(),
+    })
+}
+
+/// `--store` parsed and, for a shared store, connected once (the schema created or migrated;
+/// an unreachable database or a newer schema is an error now, not at the first run).
+pub(super) fn check_store(args: &ServeArgs) -> Result<StoreLocation, CliError> {
+    let location = StoreLocation::parse(args.store.as_deref(), &args.data_dir)?;
+    if let StoreLocation::Postgres(url) = &location {
+        let store = PostgresStore::connect(url)?;
+        tracing::info!(
+            store = %location.describe(),
+            schema_version = store.schema_version()?,
+            "evaluation runs on the shared store"
+        );
+    }
+    Ok(location)
+}
+
 /// Bearer tokens from `--auth-tokens-file` and `PELICAN_AUTH_TOKENS` (comma-separated), merged.
 fn auth_tokens(args: &ServeArgs) -> Result<pelican_server::auth::Tokens, CliError> {
     let list = std::env::var("PELICAN_AUTH_TOKENS").ok();
@@ -55,7 +84,9 @@ fn auth_tokens(args: &ServeArgs) -> Result<pelican_server::auth::Tokens, CliErro
 }
 
 /// `--tls-cert`, `--tls-key` and `--tls-client-ca`, read and checked.
-fn tls_config(args: &ServeArgs) -> Result<Option<pelican_server::tls::TlsConfig>, CliError> {
+pub(super) fn tls_config(
+    args: &ServeArgs,
+) -> Result<Option<pelican_server::tls::TlsConfig>, CliError> {
     let (Some(cert_chain), Some(key)) = (&args.tls_cert, &args.tls_key) else {
         return Ok(None);
     };
@@ -116,7 +147,7 @@ pub fn default_backends(
 
 /// Loads the model backends named on the command line; the embedded default models fill in
 /// every model flag not given (unless `--no-default-models`).
-fn load_backends(args: &ServeArgs) -> Result<Backends, CliError> {
+pub(super) fn load_backends(args: &ServeArgs) -> Result<Backends, CliError> {
     super::backend::check(
         &backend_config(args),
         pelican_engine::components::Component::WorldModel,
@@ -171,7 +202,7 @@ fn load_backends(args: &ServeArgs) -> Result<Backends, CliError> {
 }
 
 /// Logs go to stderr; `RUST_LOG` overrides the default `info` level.
-fn init_logging(format: LogFormat) {
+pub(super) fn init_logging(format: LogFormat) {
     let filter = tracing_subscriber::EnvFilter::try_from_default_env()
         .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info"));
     let builder = tracing_subscriber::fmt()

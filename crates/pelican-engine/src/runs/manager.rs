@@ -20,7 +20,9 @@ use crate::error::EngineError;
 use crate::evaluator::EvaluatorHandle;
 use crate::imagination::Imagination;
 use crate::model_version::ModelVersion;
-use crate::run_store::{self, NewRun, RunRecord, RunState, RunStore};
+use crate::run_store::{
+    self, NewRun, OpenedStore, PostgresStore, RunRecord, RunState, RunStore, StoreLocation,
+};
 use crate::runs::judge::{ConditionJudge, ModelJudge};
 use crate::runs::plan::RunPlan;
 use crate::runs::runner::{self, Finish, RunnerOptions};
@@ -58,6 +60,10 @@ pub struct RunManagerConfig {
     pub concurrency: usize,
     /// A run still going after this long fails with DEADLINE_EXCEEDED (finished results stay).
     pub max_duration: Option<Duration>,
+    /// A shared store (`--store postgres://...`): runs become work items that `pelican worker`
+    /// processes claim, and this process only creates, reads, watches and cancels them. `None`
+    /// or SQLite: `data_dir/runs.sqlite`, runs executed here.
+    pub store: Option<StoreLocation>,
 }
 
 impl Default for RunManagerConfig {
@@ -68,6 +74,7 @@ impl Default for RunManagerConfig {
             suite_root: None,
             concurrency: runner::DEFAULT_CONCURRENCY,
             max_duration: None,
+            store: None,
         }
     }
 }
@@ -77,7 +84,18 @@ impl RunManagerConfig {
     pub fn inline_root(&self) -> &Path {
         self.suite_root.as_deref().unwrap_or(&self.data_dir)
     }
+
+    /// Where runs are stored.
+    pub fn store_location(&self) -> StoreLocation {
+        self.store
+            .clone()
+            .unwrap_or_else(|| StoreLocation::Sqlite(self.data_dir.clone()))
+    }
 }
+
+/// How often a watcher of a run on a shared store reads it (runs there change in other
+/// processes, so there is nothing to be notified by).
+pub const SHARED_WATCH_INTERVAL: Duration = Duration::from_millis(250);
 
 struct Active {
     status: watch::Receiver<RunSummary>,
@@ -87,7 +105,7 @@ struct Active {
 struct Inner {
     config: RunManagerConfig,
     backends: RunBackends,
-    store: Mutex<Option<Arc<RunStore>>>,
+    store: Mutex<Option<OpenedStore>>,
     active: Mutex<HashMap<String, Active>>,
 }
 
@@ -110,7 +128,7 @@ impl std::fmt::Debug for RunManager {
 /// The summary of a stored run. `active_here` says whether the caller is running it (a
 /// record that says running is otherwise interrupted when its process is gone).
 pub fn stored_summary(
-    store: &RunStore,
+    store: &dyn RunStore,
     id: &str,
 ) -> Result<(RunRecord, ValidSuite, RunSummary), EngineError> {
     let record = store.get_run(id)?;
@@ -172,7 +190,7 @@ impl RunManager {
     }
 
     /// The store, opened (and created) on first use. Blocking.
-    fn store(&self) -> Result<Arc<RunStore>, EngineError> {
+    fn opened(&self) -> Result<OpenedStore, EngineError> {
         let mut slot = self
             .inner
             .store
@@ -181,13 +199,33 @@ impl RunManager {
         if let Some(store) = slot.as_ref() {
             return Ok(store.clone());
         }
-        let store = Arc::new(RunStore::open(&self.inner.config.data_dir)?);
+        let store = OpenedStore::open(&self.inner.config.store_location())?;
         *slot = Some(store.clone());
         Ok(store)
     }
 
+    fn store(&self) -> Result<Arc<dyn RunStore>, EngineError> {
+        Ok(self.opened()?.store())
+    }
+
+    /// The work queue when runs live on a shared store. Blocking (opens the store).
+    fn queue(&self) -> Result<Option<Arc<PostgresStore>>, EngineError> {
+        if !self.is_shared() {
+            return Ok(None);
+        }
+        Ok(self.opened()?.queue().cloned())
+    }
+
+    /// Whether runs live on a shared store (and are executed by workers).
+    pub fn is_shared(&self) -> bool {
+        self.inner.config.store_location().is_shared()
+    }
+
     /// The store if its database exists; reading never creates one. Blocking.
-    fn existing_store(&self, id: &str) -> Result<Arc<RunStore>, EngineError> {
+    fn existing_store(&self, id: &str) -> Result<Arc<dyn RunStore>, EngineError> {
+        if self.is_shared() {
+            return self.store();
+        }
         let opened = self
             .inner
             .store
@@ -275,6 +313,10 @@ impl RunManager {
             store,
             summary,
         } = prepared;
+        if self.is_shared() {
+            tracing::info!(run = %id, items = plan.items().len(), "evaluation run queued for workers");
+            return Ok(id);
+        }
         let (status_tx, status) = watch::channel(summary);
         let (cancel, cancel_rx) = watch::channel(false);
         {
@@ -375,19 +417,37 @@ impl RunManager {
             });
         }
         let suite = plan.suite();
-        if store.run(&id)?.is_none() {
-            store.create_run(&NewRun {
-                id: &id,
-                suite_name: suite.name(),
-                suite_text: suite.text(),
-                suite_sha256: suite.sha256(),
-                suite_dir: suite.base_dir(),
-                inputs_sha256: plan.inputs_sha256(),
-                total: suite.total_items() as u64,
-                models,
-            })?;
+        let new_run = NewRun {
+            id: &id,
+            suite_name: suite.name(),
+            suite_text: suite.text(),
+            suite_sha256: suite.sha256(),
+            suite_dir: suite.base_dir(),
+            inputs_sha256: plan.inputs_sha256(),
+            total: suite.total_items() as u64,
+            models,
+        };
+        match self.queue()? {
+            // On a shared store the run goes onto the work queue; workers execute it.
+            Some(queue) => {
+                if store.run(&id)?.is_none() {
+                    let items: Vec<(String, u64)> = plan
+                        .items()
+                        .iter()
+                        .map(|c| (c.policy_name().to_string(), c.condition() as u64))
+                        .collect();
+                    queue.enqueue_run(&new_run, &items)?;
+                } else {
+                    queue.reopen_run(&id)?;
+                }
+            }
+            None => {
+                if store.run(&id)?.is_none() {
+                    store.create_run(&new_run)?;
+                }
+                store.mark_running(&id, &run_store::process_identity(), models)?;
+            }
         }
-        store.mark_running(&id, models)?;
         let record = store.get_run(&id)?;
         let tally = Tally::of(suite, &store.results(&id)?)?;
         let summary = summary_of(&record, &tally, false)?;
@@ -410,7 +470,7 @@ impl RunManager {
         id: String,
         plan: RunPlan,
         judge: ModelJudge,
-        store: Arc<RunStore>,
+        store: Arc<dyn RunStore>,
         status: watch::Sender<RunSummary>,
         mut cancel: watch::Receiver<bool>,
     ) {
@@ -457,7 +517,7 @@ impl RunManager {
             let id = id.clone();
             tokio::task::spawn_blocking(move || -> Result<RunSummary, EngineError> {
                 store.finish(&id, state, error.as_deref())?;
-                Ok(stored_summary(&store, &id)?.2)
+                Ok(stored_summary(store.as_ref(), &id)?.2)
             })
             .await
         };
@@ -486,14 +546,16 @@ impl RunManager {
     /// The current state of a run.
     pub async fn get(&self, id: &str) -> Result<RunSummary, EngineError> {
         check_run_id("run_id", id)?;
-        if let Some(active) = self.active().get(id) {
+        if let Some(active) = self.active().get(id)
+            && !self.is_shared()
+        {
             return Ok(active.status.borrow().clone());
         }
         let manager = self.clone();
         let id = id.to_string();
         tokio::task::spawn_blocking(move || {
             let store = manager.existing_store(&id)?;
-            Ok(stored_summary(&store, &id)?.2)
+            Ok(stored_summary(store.as_ref(), &id)?.2)
         })
         .await
         .map_err(|e| EngineError::Internal(format!("run store task: {e}")))?
@@ -510,9 +572,54 @@ impl RunManager {
             return Ok(rx);
         }
         let summary = self.get(id).await?;
+        if self.is_shared() && !summary.state.is_terminal() {
+            return Ok(self.poll_shared(id.to_string(), summary));
+        }
         let (_tx, mut rx) = watch::channel(summary);
         rx.mark_changed();
         Ok(rx)
+    }
+
+    /// Follows a run on a shared store by reading it every [`SHARED_WATCH_INTERVAL`]: workers
+    /// in other processes write its results, so any coordinator can watch any run. Each change
+    /// of progress or state is sent; the sender is dropped when the run ends or every receiver
+    /// is gone.
+    fn poll_shared(&self, id: String, first: RunSummary) -> watch::Receiver<RunSummary> {
+        let (tx, mut rx) = watch::channel(first);
+        rx.mark_changed();
+        let manager = self.clone();
+        tokio::spawn(async move {
+            let mut ticker = tokio::time::interval(SHARED_WATCH_INTERVAL);
+            ticker.tick().await;
+            loop {
+                tokio::select! {
+                    _ = ticker.tick() => {}
+                    () = tx.closed() => return,
+                }
+                let summary = match manager.get(&id).await {
+                    Ok(summary) => summary,
+                    Err(error) => {
+                        // The store is unreachable for now: keep the last state, try again.
+                        tracing::warn!(run = %id, %error, "cannot read a watched run");
+                        continue;
+                    }
+                };
+                let terminal = summary.state.is_terminal();
+                tx.send_if_modified(|current| {
+                    let changed = current.state != summary.state
+                        || current.statistics.completed != summary.statistics.completed
+                        || current.error != summary.error;
+                    if changed {
+                        *current = summary;
+                    }
+                    changed
+                });
+                if terminal {
+                    return;
+                }
+            }
+        });
+        rx
     }
 
     /// Stops a run; its finished results stay stored and it can be resumed. Cancelling a run
@@ -548,10 +655,12 @@ impl RunManager {
         tokio::task::spawn_blocking(move || {
             let store = manager.existing_store(&id)?;
             let record = store.get_run(&id)?;
-            if record.state == RunState::Pending || record.is_interrupted() {
+            if let Some(queue) = manager.queue()? {
+                queue.cancel_run(&id)?;
+            } else if record.state == RunState::Pending || record.is_interrupted() {
                 store.finish(&id, RunState::Cancelled, None)?;
             }
-            Ok(stored_summary(&store, &id)?.2)
+            Ok(stored_summary(store.as_ref(), &id)?.2)
         })
         .await
         .map_err(|e| EngineError::Internal(format!("run store task: {e}")))?
@@ -561,11 +670,11 @@ impl RunManager {
 struct Prepared {
     id: String,
     plan: RunPlan,
-    store: Arc<RunStore>,
+    store: Arc<dyn RunStore>,
     summary: RunSummary,
 }
 
-fn describe_models(models: &[ModelVersion]) -> String {
+pub(crate) fn describe_models(models: &[ModelVersion]) -> String {
     models
         .iter()
         .map(|m| {

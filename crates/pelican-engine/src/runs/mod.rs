@@ -17,7 +17,9 @@
 //!   success-rate ranking, with Kendall's tau-b between the two.
 //! - [`gates`]: CI gate verdicts (no_regression by an exact McNemar test).
 //! - [`manager`]: [`manager::RunManager`], start / get / watch / cancel for the server and the
-//!   CLI.
+//!   CLI; on a shared store it queues runs and reads them back, keeping no state of its own.
+//! - [`worker`]: the claim loop of `pelican worker` on a shared store (leases, heartbeats,
+//!   fenced results, finalisation, drain).
 //! - [`report`]: a run as a `pelican_report::Report` and manifest.
 //! - `source`: where a run's suite comes from ([`SuiteSource`]) and the path rule each source
 //!   follows; `ids`: run ids.
@@ -38,6 +40,7 @@ mod source;
 pub mod summary;
 #[cfg(test)]
 mod tests;
+pub mod worker;
 
 pub use judge::{ConditionJudge, JudgedOutcome, ModelJudge};
 pub use manager::{RunBackends, RunManager, RunManagerConfig, SuiteSource};

@@ -52,7 +52,7 @@ pub enum Finish {
 pub async fn execute<J: ConditionJudge>(
     plan: &RunPlan,
     judge: &J,
-    store: &Arc<RunStore>,
+    store: &Arc<dyn RunStore>,
     run_id: &str,
     options: RunnerOptions,
     cancel: &mut watch::Receiver<bool>,
@@ -104,22 +104,7 @@ pub async fn execute<J: ConditionJudge>(
         let Some((condition, outcome, elapsed)) = next else {
             return Ok(Finish::Completed);
         };
-        let outcome = outcome?;
-        let result = StoredResult {
-            policy: condition.policy_name().to_string(),
-            condition: condition.condition() as u64,
-            task: condition.task().name.clone(),
-            seed: condition.seed(),
-            q: outcome.q,
-            p: outcome.p,
-            a: outcome.a,
-            u: outcome.u,
-            success: outcome.success,
-            reference_success: condition.reference_success(),
-            lambda: outcome.lambda,
-            tau_succ: outcome.tau_succ,
-            elapsed_ms: elapsed.as_secs_f64() * 1e3,
-        };
+        let result = stored_result(condition, &outcome?, elapsed);
         let inserted = {
             let store = store.clone();
             let id = run_id.to_string();
@@ -135,6 +120,29 @@ pub async fn execute<J: ConditionJudge>(
     }
 }
 
+/// The row of one judged item.
+pub(crate) fn stored_result(
+    condition: &ValidCondition,
+    outcome: &JudgedOutcome,
+    elapsed: Duration,
+) -> StoredResult {
+    StoredResult {
+        policy: condition.policy_name().to_string(),
+        condition: condition.condition() as u64,
+        task: condition.task().name.clone(),
+        seed: condition.seed(),
+        q: outcome.q,
+        p: outcome.p,
+        a: outcome.a,
+        u: outcome.u,
+        success: outcome.success,
+        reference_success: condition.reference_success(),
+        lambda: outcome.lambda,
+        tau_succ: outcome.tau_succ,
+        elapsed_ms: elapsed.as_secs_f64() * 1e3,
+    }
+}
+
 /// Times an item is retried after a refusal for now (a full queue or memory budget, e.g.
 /// while interactive SelectAction calls hold the backends) before the run fails with it.
 pub const MAX_TRANSIENT_RETRIES: u32 = 100;
@@ -146,7 +154,7 @@ const MIN_RETRY_WAIT: Duration = Duration::from_millis(20);
 /// again, up to [`MAX_TRANSIENT_RETRIES`] times, so a run sharing the backends with
 /// interactive calls slows down instead of failing. The run's deadline and cancellation still
 /// stop it (dropping this future drops the wait).
-async fn judge_one<'a, J: ConditionJudge>(
+pub(crate) async fn judge_one<'a, J: ConditionJudge>(
     judge: &'a J,
     condition: &'a ValidCondition,
     deadline: Option<Instant>,
@@ -175,7 +183,7 @@ async fn judge_one<'a, J: ConditionJudge>(
 }
 
 /// Runs short blocking store work off the async workers.
-async fn blocking<T: Send + 'static>(
+pub(crate) async fn blocking<T: Send + 'static>(
     work: impl FnOnce() -> Result<T, EngineError> + Send + 'static,
 ) -> Result<T, EngineError> {
     tokio::task::spawn_blocking(work)

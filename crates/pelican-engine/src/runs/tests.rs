@@ -13,7 +13,7 @@ use tokio::sync::watch;
 use crate::embodiment::Embodiments;
 use crate::error::EngineError;
 use crate::model_version::ModelVersion;
-use crate::run_store::{NewRun, RunStore, StoredResult};
+use crate::run_store::{NewRun, RunStore, SqliteStore, StoredResult};
 use crate::runs::fixtures::{TestEpisode, panda_rows, write_dataset};
 use crate::runs::judge::{ConditionJudge, JudgedOutcome};
 use crate::runs::plan::{RunPlan, ValidCondition};
@@ -163,7 +163,7 @@ impl ConditionJudge for FakeJudge {
 struct Fixture {
     _dir: tempfile::TempDir,
     plan: RunPlan,
-    store: Arc<RunStore>,
+    store: Arc<dyn RunStore>,
 }
 
 fn fixture(gates: &str, extra: &str) -> Fixture {
@@ -171,7 +171,7 @@ fn fixture(gates: &str, extra: &str) -> Fixture {
     let path = write_suite(dir.path(), gates, extra);
     let suite = ValidSuite::from_file(&path).unwrap();
     let plan = RunPlan::load(suite, &embodiments()).unwrap();
-    let store = Arc::new(RunStore::open(&dir.path().join("store")).unwrap());
+    let store = Arc::new(SqliteStore::open(&dir.path().join("store")).unwrap());
     Fixture {
         _dir: dir,
         plan,
@@ -483,7 +483,7 @@ async fn suite_reference_rates_are_used_as_rates() {
     let suite = ValidSuite::parse(&text, dir.path()).unwrap();
     let f = Fixture {
         plan: RunPlan::load(suite, &embodiments()).unwrap(),
-        store: Arc::new(RunStore::open(&dir.path().join("store")).unwrap()),
+        store: Arc::new(SqliteStore::open(&dir.path().join("store")).unwrap()),
         _dir: dir,
     };
     create(&f, "r1");

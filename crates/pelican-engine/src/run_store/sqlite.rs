@@ -1,4 +1,4 @@
-//! Durable storage of evaluation runs: `DATA_DIR/runs.sqlite` (SQLite in WAL mode, bundled by
+//! The embedded default run store: `DATA_DIR/runs.sqlite` (SQLite in WAL mode, bundled by
 //! rusqlite, so no system library is needed).
 //!
 //! ```text
@@ -22,21 +22,21 @@
 
 use std::path::{Path, PathBuf};
 use std::sync::{Mutex, MutexGuard};
-use std::time::{SystemTime, UNIX_EPOCH};
 
 use rusqlite::{Connection, OptionalExtension, params};
-use serde::{Deserialize, Serialize};
 
-use crate::components::Component;
-use crate::error::EngineError;
+use super::{NewRun, RunRecord, RunState, RunStore, StoreError, StoredResult, unix_now};
 use crate::model_version::ModelVersion;
 
 /// File name of the database inside the data folder.
 pub const DATABASE_FILE: &str = "runs.sqlite";
-/// Schema version stored in `PRAGMA user_version`.
-const SCHEMA_VERSION: i64 = 1;
+/// The schema's migrations, in order: migration i brings `PRAGMA user_version` from i to
+/// i + 1. A new column or table is a new entry; an entry is never edited once released.
+const MIGRATIONS: &[&str] = &[SCHEMA_V1];
+/// Schema version this pelican writes (`PRAGMA user_version`).
+pub const SCHEMA_VERSION: i64 = MIGRATIONS.len() as i64;
 
-const SCHEMA: &str = "
+const SCHEMA_V1: &str = "
 CREATE TABLE IF NOT EXISTS runs (
     id            TEXT PRIMARY KEY,
     suite_name    TEXT NOT NULL,
@@ -74,170 +74,20 @@ CREATE TABLE IF NOT EXISTS results (
 ) WITHOUT ROWID;
 ";
 
-/// Failures of the run store.
-#[derive(Debug, thiserror::Error)]
-pub enum StoreError {
-    #[error("cannot open the run store {path}: {reason}")]
-    Open { path: PathBuf, reason: String },
-    #[error("run store: {0}")]
-    Sqlite(#[from] rusqlite::Error),
-    #[error("run store: run `{0}` already exists")]
-    Exists(String),
-    #[error("run store: run `{0}` not found")]
-    NotFound(String),
-    #[error("run store: corrupt row of run `{run}`: {reason}")]
-    Corrupt { run: String, reason: String },
-}
-
-impl From<StoreError> for EngineError {
-    fn from(error: StoreError) -> Self {
-        match error {
-            StoreError::Open { .. } => EngineError::Unavailable {
-                component: Component::EvaluationRuns,
-                reason: error.to_string(),
-            },
-            StoreError::NotFound(name) => EngineError::NotFound { kind: "run", name },
-            StoreError::Exists(_) | StoreError::Sqlite(_) | StoreError::Corrupt { .. } => {
-                EngineError::Internal(error.to_string())
-            }
-        }
-    }
-}
-
-/// Lifecycle of a run as stored.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum RunState {
-    /// Created, not started yet.
-    Pending,
-    /// A process is working on it (or was, if it died: see [`RunRecord::is_interrupted`]).
-    Running,
-    /// Every item finished and the statistics were computed (gates may still have failed).
-    Succeeded,
-    /// Stopped by an error; finished results stay stored and the run can be resumed.
-    Failed,
-    /// Stopped on request; finished results stay stored and the run can be resumed.
-    Cancelled,
-}
-
-impl RunState {
-    pub fn as_str(self) -> &'static str {
-        match self {
-            RunState::Pending => "pending",
-            RunState::Running => "running",
-            RunState::Succeeded => "succeeded",
-            RunState::Failed => "failed",
-            RunState::Cancelled => "cancelled",
-        }
-    }
-
-    fn parse(text: &str) -> Option<Self> {
-        Some(match text {
-            "pending" => RunState::Pending,
-            "running" => RunState::Running,
-            "succeeded" => RunState::Succeeded,
-            "failed" => RunState::Failed,
-            "cancelled" => RunState::Cancelled,
-            _ => return None,
-        })
-    }
-
-    /// Succeeded, failed or cancelled: nothing more happens unless it is resumed.
-    pub fn is_terminal(self) -> bool {
-        matches!(
-            self,
-            RunState::Succeeded | RunState::Failed | RunState::Cancelled
-        )
-    }
-}
-
-/// A new run to create.
-#[derive(Debug, Clone)]
-pub struct NewRun<'a> {
-    pub id: &'a str,
-    pub suite_name: &'a str,
-    pub suite_text: &'a str,
-    pub suite_sha256: &'a str,
-    pub suite_dir: &'a Path,
-    /// Hash of the episodes' contents the run evaluates (`RunPlan::inputs_sha256`).
-    pub inputs_sha256: &'a str,
-    pub total: u64,
-    pub models: &'a [ModelVersion],
-}
-
-/// One stored run.
-#[derive(Debug, Clone, PartialEq)]
-pub struct RunRecord {
-    pub id: String,
-    pub suite_name: String,
-    pub suite_text: String,
-    pub suite_sha256: String,
-    /// Folder relative dataset paths of the suite resolve against.
-    pub suite_dir: PathBuf,
-    /// Hash of the episodes' contents the run evaluates.
-    pub inputs_sha256: String,
-    pub state: RunState,
-    pub error: Option<String>,
-    pub total: u64,
-    pub models: Vec<ModelVersion>,
-    /// Identity of the process running it (see [`process_identity`]).
-    pub owner: Option<String>,
-    /// Unix seconds.
-    pub created: i64,
-    pub updated: i64,
-    pub finished: Option<i64>,
-}
-
-impl RunRecord {
-    /// True when the record says running but no process works on it: the owner is gone
-    /// (killed, crashed), or it is this process, which tracks the runs it executes in memory
-    /// (`RunManager`) and so reads a record only for runs it does not execute. Such a run
-    /// does not progress until it is resumed.
-    pub fn is_interrupted(&self) -> bool {
-        self.state == RunState::Running
-            && self
-                .owner
-                .as_deref()
-                .is_none_or(|o| o == process_identity() || !owner_alive(o))
-    }
-}
-
-/// One finished item.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct StoredResult {
-    pub policy: String,
-    /// Condition index within the policy (task-major: dataset j's conditions come j-th).
-    pub condition: u64,
-    pub task: String,
-    /// The episode's initial-condition seed.
-    pub seed: i64,
-    pub q: f64,
-    pub p: f64,
-    pub a: f64,
-    pub u: f64,
-    /// The evaluator's success decision z = 1[q >= tau_succ].
-    pub success: bool,
-    /// The simulator's ground truth for the same episode.
-    pub reference_success: bool,
-    pub lambda: f64,
-    pub tau_succ: f64,
-    pub elapsed_ms: f64,
-}
-
 /// The run store of one data folder. Cheap to share behind an `Arc`; calls are short and
 /// blocking (call them from `spawn_blocking` in async code).
 #[derive(Debug)]
-pub struct RunStore {
+pub struct SqliteStore {
     path: PathBuf,
     connection: Mutex<Connection>,
 }
 
-impl RunStore {
-    /// Opens (creating when missing) `data_dir/runs.sqlite`.
+impl SqliteStore {
+    /// Opens (creating when missing, migrating when older) `data_dir/runs.sqlite`.
     pub fn open(data_dir: &Path) -> Result<Self, StoreError> {
         let path = data_dir.join(DATABASE_FILE);
         let open_error = |reason: String| StoreError::Open {
-            path: path.clone(),
+            location: path.display().to_string(),
             reason,
         };
         std::fs::create_dir_all(data_dir).map_err(|e| open_error(e.to_string()))?;
@@ -260,16 +110,23 @@ impl RunStore {
             .query_row("PRAGMA user_version", [], |row| row.get(0))
             .map_err(|e| open_error(e.to_string()))?;
         if version > SCHEMA_VERSION {
-            return Err(open_error(format!(
-                "schema version {version} is newer than this pelican's {SCHEMA_VERSION}"
-            )));
+            return Err(StoreError::SchemaVersion {
+                location: path.display().to_string(),
+                found: version,
+                supported: SCHEMA_VERSION,
+            });
         }
-        connection
-            .execute_batch(SCHEMA)
-            .and_then(|()| {
-                connection.execute_batch(&format!("PRAGMA user_version = {SCHEMA_VERSION}"))
-            })
-            .map_err(|e| open_error(e.to_string()))?;
+        for (from, migration) in MIGRATIONS.iter().enumerate().skip(version.max(0) as usize) {
+            // One transaction per step: a crash mid-migration leaves the previous version.
+            connection
+                .execute_batch(&format!(
+                    "BEGIN IMMEDIATE; {migration}; PRAGMA user_version = {}; COMMIT;",
+                    from + 1
+                ))
+                .map_err(|e| {
+                    open_error(format!("migration to schema version {}: {e}", from + 1))
+                })?;
+        }
         Ok(Self {
             path,
             connection: Mutex::new(connection),
@@ -288,9 +145,15 @@ impl RunStore {
             .lock()
             .unwrap_or_else(std::sync::PoisonError::into_inner)
     }
+}
+
+impl RunStore for SqliteStore {
+    fn location(&self) -> String {
+        self.path.display().to_string()
+    }
 
     /// Creates a run in state `pending`.
-    pub fn create_run(&self, run: &NewRun<'_>) -> Result<(), StoreError> {
+    fn create_run(&self, run: &NewRun<'_>) -> Result<(), StoreError> {
         let models = serde_json::to_string(run.models).map_err(|e| StoreError::Corrupt {
             run: run.id.to_string(),
             reason: e.to_string(),
@@ -319,7 +182,7 @@ impl RunStore {
     }
 
     /// The run `id`, if stored.
-    pub fn run(&self, id: &str) -> Result<Option<RunRecord>, StoreError> {
+    fn run(&self, id: &str) -> Result<Option<RunRecord>, StoreError> {
         let row = self
             .connection()
             .query_row(
@@ -391,14 +254,8 @@ impl RunStore {
         }))
     }
 
-    /// The run `id`, or [`StoreError::NotFound`].
-    pub fn get_run(&self, id: &str) -> Result<RunRecord, StoreError> {
-        self.run(id)?
-            .ok_or_else(|| StoreError::NotFound(id.to_string()))
-    }
-
     /// Ids of every stored run, newest first.
-    pub fn run_ids(&self) -> Result<Vec<String>, StoreError> {
+    fn run_ids(&self) -> Result<Vec<String>, StoreError> {
         let connection = self.connection();
         let mut statement =
             connection.prepare("SELECT id FROM runs ORDER BY created DESC, id DESC")?;
@@ -410,7 +267,12 @@ impl RunStore {
 
     /// Marks the run as running in this process (clearing any earlier error) and records the
     /// models it runs with.
-    pub fn mark_running(&self, id: &str, models: &[ModelVersion]) -> Result<(), StoreError> {
+    fn mark_running(
+        &self,
+        id: &str,
+        owner: &str,
+        models: &[ModelVersion],
+    ) -> Result<(), StoreError> {
         let models = serde_json::to_string(models).map_err(|e| StoreError::Corrupt {
             run: id.to_string(),
             reason: e.to_string(),
@@ -419,7 +281,7 @@ impl RunStore {
             "UPDATE runs SET state = 'running', error = NULL, owner = ?2, models = ?3,
                  updated = ?4, finished = NULL
              WHERE id = ?1",
-            params![id, process_identity(), models, unix_now()],
+            params![id, owner, models, unix_now()],
         )?;
         if changed == 0 {
             return Err(StoreError::NotFound(id.to_string()));
@@ -428,7 +290,7 @@ impl RunStore {
     }
 
     /// Records a terminal state (and the error of a failed run).
-    pub fn finish(&self, id: &str, state: RunState, error: Option<&str>) -> Result<(), StoreError> {
+    fn finish(&self, id: &str, state: RunState, error: Option<&str>) -> Result<(), StoreError> {
         let now = unix_now();
         let changed = self.connection().execute(
             "UPDATE runs SET state = ?2, error = ?3, owner = NULL, updated = ?4, finished = ?4
@@ -443,7 +305,7 @@ impl RunStore {
 
     /// Stores one finished item in its own transaction. Returns false (and changes nothing)
     /// when the item was already stored: the first result of an item is the one kept.
-    pub fn insert_result(&self, run_id: &str, result: &StoredResult) -> Result<bool, StoreError> {
+    fn insert_result(&self, run_id: &str, result: &StoredResult) -> Result<bool, StoreError> {
         let mut connection = self.connection();
         let tx = connection.transaction()?;
         let now = unix_now();
@@ -478,7 +340,7 @@ impl RunStore {
     }
 
     /// Every stored result of a run, ordered by policy name then condition.
-    pub fn results(&self, run_id: &str) -> Result<Vec<StoredResult>, StoreError> {
+    fn results(&self, run_id: &str) -> Result<Vec<StoredResult>, StoreError> {
         let connection = self.connection();
         let mut statement = connection.prepare(
             "SELECT policy, condition, task, seed, q, p, a, u, success, reference_success,
@@ -508,7 +370,7 @@ impl RunStore {
     }
 
     /// Number of stored results of a run.
-    pub fn result_count(&self, run_id: &str) -> Result<u64, StoreError> {
+    fn result_count(&self, run_id: &str) -> Result<u64, StoreError> {
         let count: i64 = self.connection().query_row(
             "SELECT COUNT(*) FROM results WHERE run_id = ?1",
             params![run_id],
@@ -518,51 +380,10 @@ impl RunStore {
     }
 }
 
-/// Unix seconds now.
-pub fn unix_now() -> i64 {
-    SystemTime::now()
-        .duration_since(UNIX_EPOCH)
-        .map(|d| d.as_secs() as i64)
-        .unwrap_or(0)
-}
-
-/// This process as `pid:start`, where `start` is the kernel's start time of the pid (field 22
-/// of `/proc/self/stat`, Linux), so a reused pid is not mistaken for the original process.
-/// Elsewhere `start` is 0 and liveness cannot be checked.
-pub fn process_identity() -> String {
-    let pid = std::process::id();
-    format!("{pid}:{}", start_time(pid).unwrap_or(0))
-}
-
-/// Whether the process named by a [`process_identity`] string still runs. Unknown (non-Linux,
-/// unreadable) counts as alive, so a live run is never reported as interrupted by mistake.
-pub fn owner_alive(owner: &str) -> bool {
-    if owner == process_identity() {
-        return true;
-    }
-    let Some((pid, start)) = owner.split_once(':') else {
-        return true;
-    };
-    let (Ok(pid), Ok(start)) = (pid.parse::<u32>(), start.parse::<u64>()) else {
-        return true;
-    };
-    if !Path::new("/proc/self/stat").exists() {
-        return true;
-    }
-    start_time(pid) == Some(start)
-}
-
-/// Start time (clock ticks since boot) of `pid` from `/proc/PID/stat`; None if it is gone.
-fn start_time(pid: u32) -> Option<u64> {
-    let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?;
-    // The command name (field 2) is in parentheses and may hold spaces: count after it.
-    let after = stat.rsplit_once(')')?.1;
-    after.split_whitespace().nth(19)?.parse().ok()
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::run_store::{owner_alive, process_identity};
 
     fn result(policy: &str, condition: u64, q: f64) -> StoredResult {
         StoredResult {
@@ -598,7 +419,7 @@ mod tests {
     #[test]
     fn runs_round_trip_and_are_unique() {
         let dir = tempfile::tempdir().unwrap();
-        let store = RunStore::open(dir.path()).unwrap();
+        let store = SqliteStore::open(dir.path()).unwrap();
         let models = vec![ModelVersion {
             component: "evaluator".into(),
             name: "tiny".into(),
@@ -613,7 +434,9 @@ mod tests {
         assert_eq!(run.state, RunState::Pending);
         assert_eq!(run.models, models);
         assert_eq!(run.suite_dir, PathBuf::from("/suites"));
-        store.mark_running("r1", &models).unwrap();
+        store
+            .mark_running("r1", &process_identity(), &models)
+            .unwrap();
         let run = store.get_run("r1").unwrap();
         assert_eq!(run.state, RunState::Running);
         assert_eq!(run.owner.as_deref(), Some(process_identity().as_str()));
@@ -638,7 +461,7 @@ mod tests {
     #[test]
     fn writing_an_item_twice_keeps_one_row() {
         let dir = tempfile::tempdir().unwrap();
-        let store = RunStore::open(dir.path()).unwrap();
+        let store = SqliteStore::open(dir.path()).unwrap();
         store.create_run(&new_run("r1", &[])).unwrap();
         assert!(store.insert_result("r1", &result("a", 0, 0.9)).unwrap());
         assert!(store.insert_result("r1", &result("a", 1, 0.1)).unwrap());
@@ -656,11 +479,11 @@ mod tests {
     fn store_survives_reopening_in_wal_mode() {
         let dir = tempfile::tempdir().unwrap();
         {
-            let store = RunStore::open(dir.path()).unwrap();
+            let store = SqliteStore::open(dir.path()).unwrap();
             store.create_run(&new_run("r1", &[])).unwrap();
             store.insert_result("r1", &result("b", 3, 0.7)).unwrap();
         }
-        let store = RunStore::open(dir.path()).unwrap();
+        let store = SqliteStore::open(dir.path()).unwrap();
         assert_eq!(store.results("r1").unwrap(), vec![result("b", 3, 0.7)]);
         let mode: String = store
             .connection()
@@ -695,5 +518,23 @@ mod tests {
             finished: None,
         };
         assert!(record.is_interrupted());
+    }
+
+    #[test]
+    fn a_newer_schema_is_refused_with_both_versions() {
+        let dir = tempfile::tempdir().unwrap();
+        drop(SqliteStore::open(dir.path()).unwrap());
+        let connection = Connection::open(dir.path().join(DATABASE_FILE)).unwrap();
+        connection
+            .execute_batch(&format!("PRAGMA user_version = {}", SCHEMA_VERSION + 7))
+            .unwrap();
+        drop(connection);
+        let error = SqliteStore::open(dir.path()).unwrap_err();
+        assert!(
+            matches!(error, StoreError::SchemaVersion { found, supported, .. }
+                if found == SCHEMA_VERSION + 7 && supported == SCHEMA_VERSION),
+            "{error}"
+        );
+        assert!(error.to_string().contains("schema version"), "{error}");
     }
 }
