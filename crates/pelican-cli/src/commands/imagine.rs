@@ -3,6 +3,8 @@
 //! world model's predictions of each episode's own actions from its first frame, and whose
 //! labels are the simulator's for those actions. This is the evaluator's LoRA data of report
 //! Sec. 4.1: generated videos labelled by executing the same actions in the simulator.
+//! With `--format lerobot` the same folder is exported as a LeRobot v3.0 dataset
+//! (`super::sim::write_dataset`; the manifest's `source` block lands in `meta/info.json`).
 
 use std::collections::HashMap;
 use std::path::Path;
@@ -146,12 +148,6 @@ pub fn run(args: ImagineArgs) -> Result<(), CliError> {
         "rgb".into(),
         Tensor::from_vec(predicted, (count, f, h, w, 3), &Device::Cpu).map_err(model)?,
     );
-    std::fs::create_dir_all(&args.out).map_err(|source| CliError::Read {
-        path: args.out.clone(),
-        source,
-    })?;
-    let out_data = args.out.join(pelican_data::episodes::TENSORS_FILE);
-    candle_core::safetensors::save(&out, &out_data).map_err(model)?;
     manifest.episodes = count;
     manifest.extra.insert(
         "source".into(),
@@ -163,10 +159,26 @@ pub fn run(args: ImagineArgs) -> Result<(), CliError> {
             "seed": args.seed,
         }),
     );
-    pelican_data::episodes::write_manifest(&args.out, &manifest)?;
+    super::sim::write_dataset(&args.out, args.output, |dir| {
+        std::fs::create_dir_all(dir).map_err(|source| CliError::Write {
+            path: dir.to_path_buf(),
+            source,
+        })?;
+        let out_data = dir.join(pelican_data::episodes::TENSORS_FILE);
+        candle_core::safetensors::save(&out, &out_data).map_err(model)?;
+        pelican_data::episodes::write_manifest(dir, &manifest)?;
+        Ok(())
+    })?;
     println!(
         "{}",
-        serde_json::json!({ "episodes": count, "out": args.out.display().to_string() })
+        serde_json::json!({
+            "episodes": count,
+            "out": args.out.display().to_string(),
+            "format": match args.output.format {
+                crate::cli::DatasetFormat::Episodes => pelican_data::episodes::FORMAT,
+                crate::cli::DatasetFormat::Lerobot => "lerobot-v3.0",
+            },
+        })
     );
     Ok(())
 }

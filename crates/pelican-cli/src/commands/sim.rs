@@ -2,15 +2,19 @@
 //!
 //! - `pelican sim generate` writes an episode dataset (the format documented in
 //!   `pelican_data::episodes`) with a progress bar and prints a JSON summary.
+//!   With `--format lerobot` the same episodes are written as a LeRobot v3.0 dataset
+//!   ([`write_dataset`], shared with `pelican imagine`).
 //! - `pelican sim policies` measures every named policy's true success rate on a split and
 //!   prints it as JSON (the ground truth the demo's estimates are compared with).
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 use pelican_sim::dataset::{GenerateOptions, generate, run_policies};
 use pelican_sim::{Split, Task, TaskKind, execute};
 
-use crate::cli::{SimCommand, SimGenerateArgs, SimPoliciesArgs};
+use crate::cli::{
+    DatasetFormat, DatasetOutputArgs, SimCommand, SimGenerateArgs, SimPoliciesArgs, VideoCodecArg,
+};
 use crate::error::CliError;
 
 pub fn run(command: SimCommand) -> Result<(), CliError> {
@@ -44,18 +48,70 @@ fn task_for(name: &str, width: Option<u32>, height: Option<u32>) -> Result<Task,
     }
 }
 
+/// Writes a dataset at `out` in the format of `output`: `write` produces an episodes-v1 folder
+/// at the path it is given (`out` itself, or for `--format lerobot` a hidden sibling that is
+/// exported with `pelican_data::lerobot::episodes_to_lerobot` and then removed, on success
+/// and on failure alike). Returns what `write` returned.
+pub(crate) fn write_dataset<T>(
+    out: &Path,
+    output: DatasetOutputArgs,
+    write: impl FnOnce(&Path) -> Result<T, CliError>,
+) -> Result<T, CliError> {
+    match output.format {
+        DatasetFormat::Episodes => write(out),
+        DatasetFormat::Lerobot => {
+            if out.exists() {
+                return Err(CliError::Input {
+                    path: out.to_path_buf(),
+                    reason: "already exists; a LeRobot export needs a new folder".into(),
+                });
+            }
+            let name = out
+                .file_name()
+                .map(|n| n.to_string_lossy().to_string())
+                .unwrap_or_else(|| "dataset".into());
+            let parent = out
+                .parent()
+                .filter(|p| !p.as_os_str().is_empty())
+                .unwrap_or(Path::new("."));
+            let staging = parent.join(format!(".{name}.episodes-v1"));
+            if staging.exists() {
+                std::fs::remove_dir_all(&staging).map_err(|source| CliError::Write {
+                    path: staging.clone(),
+                    source,
+                })?;
+            }
+            let result = write(&staging).and_then(|value| {
+                let encode = pelican_data::lerobot::EncodeOptions {
+                    codec: match output.video_codec {
+                        VideoCodecArg::H264 => pelican_data::lerobot::VideoCodec::H264,
+                        VideoCodecArg::Av1 => pelican_data::lerobot::VideoCodec::Av1,
+                    },
+                    ..pelican_data::lerobot::EncodeOptions::default()
+                };
+                pelican_data::lerobot::episodes_to_lerobot(&staging, out, encode, None)?;
+                Ok(value)
+            });
+            let _ = std::fs::remove_dir_all(&staging);
+            result
+        }
+    }
+}
+
 fn generate_cmd(args: SimGenerateArgs) -> Result<(), CliError> {
     let task = task_for(&args.task, args.width, args.height)?;
     let split = Split::parse(&args.split).map_err(flag("--split"))?;
     let policy = (args.policy != "all").then(|| args.policy.clone());
     run_policies(policy.as_deref()).map_err(flag("--policy"))?;
-    let opts = GenerateOptions {
+    let lerobot = args.output.format == DatasetFormat::Lerobot;
+    let mut opts = GenerateOptions {
         episodes: args.episodes,
         split,
         seed_offset: args.seed_offset,
         policy,
         out: args.out.clone(),
-        episode_folders: true,
+        // the per-episode folders for people are not part of a LeRobot export
+        episode_folders: !lerobot,
     };
     let bar = indicatif::ProgressBar::new(args.episodes as u64);
     bar.set_style(
@@ -66,16 +122,19 @@ fn generate_cmd(args: SimGenerateArgs) -> Result<(), CliError> {
     );
     let heartbeat = crate::progress::heartbeat(&bar, "pelican sim");
     let started = std::time::Instant::now();
-    let manifest = generate(&task, &opts, &mut |done, _, successes| {
-        bar.set_position(done as u64);
-        bar.set_message(format!(
-            "{:.0} % success",
-            100.0 * successes as f64 / done.max(1) as f64
-        ));
-    })
-    .map_err(|e| CliError::Input {
-        path: args.out.clone(),
-        reason: e.to_string(),
+    let manifest = write_dataset(&args.out, args.output, |dir| {
+        opts.out = dir.to_path_buf();
+        generate(&task, &opts, &mut |done, _, successes| {
+            bar.set_position(done as u64);
+            bar.set_message(format!(
+                "{:.0} % success",
+                100.0 * successes as f64 / done.max(1) as f64
+            ));
+        })
+        .map_err(|e| CliError::Input {
+            path: args.out.clone(),
+            reason: e.to_string(),
+        })
     })?;
     drop(heartbeat);
     bar.finish_and_clear();
@@ -83,6 +142,7 @@ fn generate_cmd(args: SimGenerateArgs) -> Result<(), CliError> {
         "{}",
         serde_json::json!({
             "out": args.out.display().to_string(),
+            "format": if lerobot { "lerobot-v3.0" } else { pelican_data::episodes::FORMAT },
             "task": manifest.task.name,
             "split": manifest.split,
             "seeds": manifest.seeds,
