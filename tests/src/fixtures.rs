@@ -2,6 +2,7 @@
 //! DiT with unified 28-d actions and a fitted `PatchTokenizer`), the tiny evaluator fixture,
 //! and Panda requests that fit them.
 
+use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 
 use candle_core::{Device, Tensor};
@@ -180,4 +181,62 @@ pub fn write_tiny_pixel_world_model(dir: &Path) {
     pelican_train::pixel::save_checkpoint(dir, &cfg, &varmap).expect("save the pixel model");
     let table = serde_json::to_string(&TASKS).expect("task table");
     std::fs::write(dir.join(TASKS_FILE), table).expect("tasks.json");
+}
+/// Writes an episode dataset (episodes-v1) of policy `name` for the tiny checkpoints: `n`
+/// episodes on seeds 2_000_000.., `rows` frames of SIZE x SIZE, Panda rows sweeping joints 1 and
+/// 4 at a speed that grows with `policy` (its index), ground truth `success[c] = (c + policy)
+/// is even`, task "pick" with the tiny world model's first instruction.
+pub fn write_episode_dataset(dir: &Path, name: &str, policy: usize, n: usize, rows: usize) {
+    std::fs::create_dir_all(dir).unwrap();
+    let s = SIZE as usize;
+    let rgb: Vec<u8> = (0..n * rows * s * s * 3)
+        .map(|i| ((i / 3 + 40 * (i % 3)) % 251) as u8)
+        .collect();
+    let joints: Vec<f32> = (0..n)
+        .flat_map(|e| {
+            (0..rows).flat_map(move |t| {
+                let v = t as f32 * 0.04 * (1 + policy + e) as f32;
+                [v, -0.3, 0.0, -2.0 + v, 0.0, 1.8, 0.8, 0.03]
+            })
+        })
+        .collect();
+    let success: Vec<u8> = (0..n)
+        .map(|c| u8::from((c + policy).is_multiple_of(2)))
+        .collect();
+    let dev = Device::Cpu;
+    let tensors: HashMap<String, Tensor> = [
+        (
+            "rgb",
+            Tensor::from_vec(rgb, (n, rows, s, s, 3), &dev).unwrap(),
+        ),
+        (
+            "joints",
+            Tensor::from_vec(joints, (n, rows, 8), &dev).unwrap(),
+        ),
+        ("success", Tensor::from_vec(success, n, &dev).unwrap()),
+        ("policy", Tensor::from_vec(vec![0u32; n], n, &dev).unwrap()),
+        (
+            "seed",
+            Tensor::from_vec((0..n as i64).map(|c| 2_000_000 + c).collect(), n, &dev).unwrap(),
+        ),
+    ]
+    .into_iter()
+    .map(|(k, v)| (k.to_string(), v))
+    .collect();
+    candle_core::safetensors::save(&tensors, dir.join(pelican_data::episodes::TENSORS_FILE))
+        .unwrap();
+    let manifest = format!(
+        r#"{{"format": "{format}",
+            "task": {{"name": "pick", "instruction": "{instruction}",
+                      "checklist": {{"success": ["the cube is lifted"], "failure": ["the cube falls"]}}}},
+            "robot": "franka_panda", "camera": "tabletop",
+            "camera_spec": {{"fx": 60.0, "fy": 60.0, "cx": 32.0, "cy": 32.0, "width": {SIZE}, "height": {SIZE},
+                             "T_cam": [0,-1,0,0, 0,0,-1,0.5, 1,0,0,1.8, 0,0,0,1]}},
+            "width": {SIZE}, "height": {SIZE}, "frames": {rows}, "fps": 4.0, "split": "test",
+            "policies": ["{name}"], "episodes": {n}}}"#,
+        format = pelican_data::episodes::FORMAT,
+        instruction = TASKS[0],
+        name = name,
+    );
+    std::fs::write(dir.join(pelican_data::episodes::MANIFEST_FILE), manifest).unwrap();
 }

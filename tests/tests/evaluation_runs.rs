@@ -5,10 +5,8 @@
 //! per-condition store, cancel and resume (same numbers as an uninterrupted run), suites by name,
 //! and every refusal by status code and field.
 
-use std::collections::HashMap;
 use std::path::Path;
 
-use candle_core::{Device, Tensor};
 use futures::StreamExt;
 use pelican_embodiment::registry::bundled_robots_dir;
 use pelican_engine::embodiment::Embodiments;
@@ -22,7 +20,7 @@ use pelican_proto::v1::evaluation_client::EvaluationClient;
 use pelican_server::{Backends, ServerConfig};
 use pelican_tests::TestServer;
 use pelican_tests::fixtures::{
-    ROWS, SIZE, TASKS, tiny_evaluator_paths, write_tiny_heads, write_tiny_world_model,
+    ROWS, tiny_evaluator_paths, write_episode_dataset, write_tiny_heads, write_tiny_world_model,
 };
 use tonic::Code;
 use tonic::transport::Channel;
@@ -30,63 +28,10 @@ use tonic::transport::Channel;
 const POLICIES: [&str; 2] = ["slow", "fast"];
 const CONDITIONS: usize = 3;
 
-/// Writes one policy's episodes: `CONDITIONS + 1` episodes on seeds 2_000_000.., ROWS frames of
-/// SIZE x SIZE, Panda rows sweeping joints 1 and 4 at the policy's speed, ground truth
-/// `success[c] = (c + policy) is even`.
+/// Writes one policy's episodes: `CONDITIONS + 1` episodes (see
+/// [`pelican_tests::fixtures::write_episode_dataset`]).
 fn write_dataset(dir: &Path, policy: usize) {
-    std::fs::create_dir_all(dir).unwrap();
-    let n = CONDITIONS + 1;
-    let s = SIZE as usize;
-    let rgb: Vec<u8> = (0..n * ROWS * s * s * 3)
-        .map(|i| ((i / 3 + 40 * (i % 3)) % 251) as u8)
-        .collect();
-    let joints: Vec<f32> = (0..n)
-        .flat_map(|e| {
-            (0..ROWS).flat_map(move |t| {
-                let v = t as f32 * 0.04 * (1 + policy + e) as f32;
-                [v, -0.3, 0.0, -2.0 + v, 0.0, 1.8, 0.8, 0.03]
-            })
-        })
-        .collect();
-    let success: Vec<u8> = (0..n)
-        .map(|c| u8::from((c + policy).is_multiple_of(2)))
-        .collect();
-    let dev = Device::Cpu;
-    let tensors: HashMap<String, Tensor> = [
-        (
-            "rgb",
-            Tensor::from_vec(rgb, (n, ROWS, s, s, 3), &dev).unwrap(),
-        ),
-        (
-            "joints",
-            Tensor::from_vec(joints, (n, ROWS, 8), &dev).unwrap(),
-        ),
-        ("success", Tensor::from_vec(success, n, &dev).unwrap()),
-        ("policy", Tensor::from_vec(vec![0u32; n], n, &dev).unwrap()),
-        (
-            "seed",
-            Tensor::from_vec((0..n as i64).map(|c| 2_000_000 + c).collect(), n, &dev).unwrap(),
-        ),
-    ]
-    .into_iter()
-    .map(|(k, v)| (k.to_string(), v))
-    .collect();
-    candle_core::safetensors::save(&tensors, dir.join(pelican_data::episodes::TENSORS_FILE))
-        .unwrap();
-    let manifest = format!(
-        r#"{{"format": "{format}",
-            "task": {{"name": "pick", "instruction": "{instruction}",
-                      "checklist": {{"success": ["the cube is lifted"], "failure": ["the cube falls"]}}}},
-            "robot": "franka_panda", "camera": "tabletop",
-            "camera_spec": {{"fx": 60.0, "fy": 60.0, "cx": 32.0, "cy": 32.0, "width": {SIZE}, "height": {SIZE},
-                             "T_cam": [0,-1,0,0, 0,0,-1,0.5, 1,0,0,1.8, 0,0,0,1]}},
-            "width": {SIZE}, "height": {SIZE}, "frames": {ROWS}, "fps": 4.0, "split": "test",
-            "policies": ["{name}"], "episodes": {n}}}"#,
-        format = pelican_data::episodes::FORMAT,
-        instruction = TASKS[0],
-        name = POLICIES[policy],
-    );
-    std::fs::write(dir.join(pelican_data::episodes::MANIFEST_FILE), manifest).unwrap();
+    write_episode_dataset(dir, POLICIES[policy], policy, CONDITIONS + 1, ROWS);
 }
 
 /// A suite over both policies' datasets under `data` ("" for an inline suite: relative to the

@@ -21,8 +21,9 @@ fn pelican(args: &[&str], env: &[(&str, &str)]) -> (i32, String, String) {
     )
 }
 
-const COMMANDS: [&[&str]; 9] = [
+const COMMANDS: [&[&str]; 10] = [
     &["serve"],
+    &["worker"],
     &["demo"],
     &["eval"],
     &["rollout"],

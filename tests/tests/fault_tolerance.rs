@@ -1,0 +1,444 @@
+//! Scale-out under faults (docs/ARCHITECTURE.md, "Runs at scale"): a private PostgreSQL, two
+//! `pelican serve --store` coordinators and three `pelican worker` processes, all real
+//! processes of the `pelican` binary on the tiny models. One evaluation run of 3 policies x 20
+//! conditions (60 items) is started on coordinator A and watched from coordinator B while
+//!
+//! 1. worker 1 is SIGKILLed while it holds a claimed item,
+//! 2. worker 2 is SIGSTOPped while it holds one, kept stopped past its lease until another worker
+//!    has taken the item over, then SIGCONTed (its late heartbeat or write must be refused),
+//! 3. coordinator A, which started the run, is SIGKILLed.
+//!
+//! The run must complete (seen through B's WatchEvaluation), every item scored exactly once,
+//! finalised once, with results identical to a single-process `pelican eval` of the same suite
+//! and seed (SQLite store, in-process backends).
+//!
+//! Built as a test of the pelican-cli package (its `Cargo.toml` points here) so that it runs the
+//! freshly built `pelican` binary. Skips where PostgreSQL is not installed unless
+//! `PELICAN_REQUIRE_POSTGRES=1` (CI).
+
+use std::net::{SocketAddr, TcpListener, TcpStream};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+use futures::StreamExt;
+use pelican_engine::run_store::postgres::PostgresStore;
+use pelican_engine::run_store::{RunStore, SqliteStore, StoredResult};
+use pelican_proto::v1;
+use pelican_proto::v1::evaluation_client::EvaluationClient;
+use pelican_tests::fixtures::{
+    ROWS, tiny_evaluator_dir, write_episode_dataset, write_tiny_heads, write_tiny_world_model,
+};
+use pelican_tests::private_postgres::PrivatePostgres;
+
+const POLICIES: [&str; 3] = ["slow", "medium", "fast"];
+const CONDITIONS: usize = 20;
+/// Short, so a stopped or killed worker's items move on within the test.
+const LEASE: &str = "1500ms";
+const LEASE_S: f64 = 1.5;
+
+/// A child process killed (and reaped) on drop, with its log file.
+struct Node {
+    name: String,
+    child: Child,
+    log: PathBuf,
+    addr: SocketAddr,
+}
+
+impl Node {
+    fn pid(&self) -> i32 {
+        self.child.id() as i32
+    }
+
+    fn signal(&self, signal: &str) {
+        let status = Command::new("kill")
+            .args([&format!("-{signal}"), &self.pid().to_string()])
+            .status()
+            .expect("kill");
+        assert!(status.success(), "kill -{signal} {}", self.name);
+    }
+
+    fn log_text(&self) -> String {
+        std::fs::read_to_string(&self.log).unwrap_or_default()
+    }
+}
+
+impl Drop for Node {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+fn free_addr() -> SocketAddr {
+    TcpListener::bind("127.0.0.1:0")
+        .and_then(|l| l.local_addr())
+        .expect("free port")
+}
+
+struct Models {
+    world_model: PathBuf,
+    heads: PathBuf,
+}
+
+impl Models {
+    fn flags(&self) -> Vec<String> {
+        vec![
+            "--no-default-models".into(),
+            "--world-model".into(),
+            self.world_model.display().to_string(),
+            "--evaluator".into(),
+            tiny_evaluator_dir().join("model").display().to_string(),
+            "--evaluator-adapter".into(),
+            tiny_evaluator_dir().join("adapter").display().to_string(),
+            "--evaluator-heads".into(),
+            self.heads.display().to_string(),
+        ]
+    }
+}
+
+fn spawn(name: &str, dir: &Path, args: &[String]) -> Node {
+    let addr = free_addr();
+    let log = dir.join(format!("{name}.log"));
+    let file = std::fs::File::create(&log).expect("log file");
+    let mut all: Vec<String> = args.to_vec();
+    all.extend(["--addr".into(), addr.to_string()]);
+    let child = Command::new(env!("CARGO_BIN_EXE_pelican"))
+        .args(&all)
+        .env("RUST_LOG", "info")
+        .env_remove("PELICAN_STORE")
+        .stdout(Stdio::null())
+        .stderr(file)
+        .spawn()
+        .expect("spawn pelican");
+    Node {
+        name: name.to_string(),
+        child,
+        log,
+        addr,
+    }
+}
+
+/// Waits until the node listens (it binds after loading its models and checking the store).
+fn wait_listening(node: &mut Node) {
+    let start = Instant::now();
+    while TcpStream::connect_timeout(&node.addr, Duration::from_millis(200)).is_err() {
+        if let Ok(Some(status)) = node.child.try_wait() {
+            panic!("{} exited with {status}:\n{}", node.name, node.log_text());
+        }
+        assert!(
+            start.elapsed() < Duration::from_secs(120),
+            "{} did not start:\n{}",
+            node.name,
+            node.log_text()
+        );
+        std::thread::sleep(Duration::from_millis(100));
+    }
+}
+
+/// Polls until some item of `run` is claimed by `worker`; returns (policy, condition, attempt).
+fn wait_for_claim(store: &PostgresStore, run: &str, worker: &str) -> Option<(String, u64, i32)> {
+    let start = Instant::now();
+    while start.elapsed() < Duration::from_secs(60) {
+        let claimed = store
+            .items(run)
+            .expect("items")
+            .into_iter()
+            .find(|i| i.state == "claimed" && i.worker.as_deref() == Some(worker));
+        if let Some(item) = claimed {
+            return Some((item.policy, item.condition, item.attempt));
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    None
+}
+
+fn suite_text(data_prefix: &str) -> String {
+    let policies: String = POLICIES
+        .iter()
+        .map(|p| format!("[[policies]]\nname = \"{p}\"\nepisodes = \"{data_prefix}{p}\"\n"))
+        .collect();
+    format!(
+        "name = \"fault\"\nrobot = \"franka_panda\"\nconditions = {CONDITIONS}\nseed = 11\n\
+         sampling_steps = 24\n[bootstrap]\nresamples = 200\n{policies}"
+    )
+}
+
+fn key(r: &StoredResult) -> (String, u64) {
+    (r.policy.clone(), r.condition)
+}
+
+/// Synchronous, with a runtime only for the gRPC calls: the store is read with the blocking
+/// PostgreSQL client, which must not run on an async worker thread.
+#[test]
+fn a_run_survives_killed_and_stalled_workers_and_a_killed_coordinator() {
+    let rt = tokio::runtime::Runtime::new().unwrap();
+    let Some(pg) = PrivatePostgres::start() else {
+        return;
+    };
+    let url = pg.create_database("fault");
+    let dir = tempfile::tempdir().unwrap();
+    let models = Models {
+        world_model: dir.path().join("world_model"),
+        heads: dir.path().join("heads"),
+    };
+    std::fs::create_dir_all(&models.world_model).unwrap();
+    write_tiny_world_model(&models.world_model);
+    std::fs::create_dir_all(&models.heads).unwrap();
+    write_tiny_heads(&models.heads);
+    let data = dir.path().join("data");
+    for (i, p) in POLICIES.iter().enumerate() {
+        write_episode_dataset(&data.join(p), p, i, CONDITIONS + 1, ROWS);
+    }
+    let logs = dir.path().join("logs");
+    std::fs::create_dir_all(&logs).unwrap();
+
+    // The single-process reference: the same suite, seed and models, SQLite, in-process.
+    let reference_suite = data.join("reference.toml");
+    std::fs::write(&reference_suite, suite_text("")).unwrap();
+    let reference_started = Instant::now();
+    let mut eval = vec![
+        "eval".to_string(),
+        "--suite".into(),
+        reference_suite.display().to_string(),
+        "--data-dir".into(),
+        dir.path().join("reference").display().to_string(),
+        "--out".into(),
+        dir.path().join("reference_report").display().to_string(),
+    ];
+    eval.extend(models.flags());
+    let output = Command::new(env!("CARGO_BIN_EXE_pelican"))
+        .args(&eval)
+        .output()
+        .unwrap();
+    assert!(
+        output.status.success(),
+        "reference eval failed:\n{}",
+        String::from_utf8_lossy(&output.stderr)
+    );
+    let reference_s = reference_started.elapsed().as_secs_f64();
+    let reference_store = SqliteStore::open(&dir.path().join("reference")).unwrap();
+    let reference_id = reference_store.run_ids().unwrap().remove(0);
+    let reference = reference_store.results(&reference_id).unwrap();
+    assert_eq!(reference.len(), POLICIES.len() * CONDITIONS);
+
+    // The cluster.
+    let store_flags = |extra: &[&str]| -> Vec<String> {
+        let mut v: Vec<String> = extra.iter().map(|s| s.to_string()).collect();
+        v.extend(["--store".into(), url.clone()]);
+        v.extend(models.flags());
+        v
+    };
+    let coordinator = |name: &str| {
+        let mut args = store_flags(&["serve"]);
+        args.extend([
+            "--suite-root".into(),
+            data.display().to_string(),
+            "--data-dir".into(),
+            dir.path().join(name).display().to_string(),
+        ]);
+        spawn(name, &logs, &args)
+    };
+    let worker = |name: &str| {
+        let mut args = store_flags(&["worker"]);
+        args.extend([
+            "--worker-id".into(),
+            name.to_string(),
+            "--lease".into(),
+            LEASE.into(),
+            "--poll-interval".into(),
+            "100ms".into(),
+            "--data-dir".into(),
+            dir.path().join(name).display().to_string(),
+        ]);
+        spawn(name, &logs, &args)
+    };
+    let mut a = coordinator("coordinator_a");
+    let mut b = coordinator("coordinator_b");
+    let mut workers: Vec<Node> = ["w1", "w2", "w3"].iter().map(|n| worker(n)).collect();
+    wait_listening(&mut a);
+    wait_listening(&mut b);
+    for w in &mut workers {
+        wait_listening(w);
+    }
+    let queue = PostgresStore::connect(&url).unwrap();
+
+    let run_id = rt.block_on(async {
+        let mut client_a = EvaluationClient::connect(format!("http://{}", a.addr))
+            .await
+            .unwrap();
+        client_a
+            .start_evaluation(v1::StartEvaluationRequest {
+                suite: Some(v1::start_evaluation_request::Suite::SuiteToml(suite_text(
+                    "",
+                ))),
+                resume_run_id: String::new(),
+            })
+            .await
+            .unwrap()
+            .into_inner()
+            .run_id
+    });
+    let started = Instant::now();
+
+    // B watches the run A started.
+    let (mut client_b, mut watch) = rt.block_on(async {
+        let mut client_b = EvaluationClient::connect(format!("http://{}", b.addr))
+            .await
+            .unwrap();
+        let watch = client_b
+            .watch_evaluation(v1::WatchEvaluationRequest {
+                run_id: run_id.clone(),
+            })
+            .await
+            .unwrap()
+            .into_inner();
+        (client_b, watch)
+    });
+    let watcher = rt.spawn(async move {
+        let mut seen = Vec::new();
+        while let Some(message) = watch.next().await {
+            let message = message.expect("watch message");
+            let done = message.state() != v1::RunState::Running
+                && message.state() != v1::RunState::Pending;
+            seen.push((message.state(), message.completed));
+            if done {
+                break;
+            }
+        }
+        seen
+    });
+
+    // 1. SIGKILL worker 1 while it holds an item.
+    let store = &queue;
+    let run = run_id.clone();
+    let killed = wait_for_claim(store, &run, "w1").expect("w1 claimed an item");
+    workers[0].signal("KILL");
+    let killed_after = started.elapsed().as_secs_f64();
+
+    // 2. SIGSTOP worker 2 while it holds an item, past its lease, until the item was taken over.
+    let stalled = wait_for_claim(store, &run, "w2").expect("w2 claimed an item");
+    workers[1].signal("STOP");
+    let taken_over = {
+        let start = Instant::now();
+        loop {
+            let item = store
+                .items(&run)
+                .unwrap()
+                .into_iter()
+                .find(|i| i.policy == stalled.0 && i.condition == stalled.1)
+                .unwrap();
+            if item.attempt > stalled.2 && item.worker.as_deref() != Some("w2") {
+                break item;
+            }
+            assert!(
+                start.elapsed() < Duration::from_secs(60),
+                "the stalled worker's item was never taken over"
+            );
+            std::thread::sleep(Duration::from_millis(20));
+        }
+    };
+    // Keep it stopped a little longer, then let it wake up into a closed fence.
+    std::thread::sleep(Duration::from_secs_f64(LEASE_S));
+    workers[1].signal("CONT");
+
+    // 3. SIGKILL the coordinator that started the run.
+    a.signal("KILL");
+    let _ = a.child.wait();
+
+    let seen = rt
+        .block_on(async { tokio::time::timeout(Duration::from_secs(600), watcher).await })
+        .expect("the run did not finish within 10 minutes")
+        .unwrap();
+    let elapsed = started.elapsed().as_secs_f64();
+    let (last_state, last_completed) = *seen.last().expect("watch messages");
+    assert_eq!(
+        last_state,
+        v1::RunState::Succeeded,
+        "watched states {seen:?}; logs:\n{}\n{}",
+        workers[1].log_text(),
+        workers[2].log_text()
+    );
+    assert_eq!(last_completed as usize, POLICIES.len() * CONDITIONS);
+    assert!(
+        seen.len() > 2,
+        "the watch saw progress, not only the end: {seen:?}"
+    );
+
+    // Every item done, scored once; the faults really happened.
+    let items = queue.items(&run_id).unwrap();
+    assert_eq!(items.len(), POLICIES.len() * CONDITIONS);
+    assert!(items.iter().all(|i| i.state == "done"));
+    let killed_item = items
+        .iter()
+        .find(|i| i.policy == killed.0 && i.condition == killed.1)
+        .unwrap();
+    let attempts = queue.result_attempts(&run_id).unwrap();
+    let killed_result = attempts
+        .iter()
+        .find(|r| r.policy == killed.0 && r.condition == killed.1)
+        .unwrap();
+    assert_ne!(
+        killed_result.worker.as_deref(),
+        Some("w1"),
+        "the killed worker's item was written by it: {killed_item:?}"
+    );
+    let stalled_result = attempts
+        .iter()
+        .find(|r| r.policy == stalled.0 && r.condition == stalled.1)
+        .unwrap();
+    assert_eq!(stalled_result.attempt, taken_over.attempt);
+    assert_ne!(stalled_result.worker.as_deref(), Some("w2"));
+    // The stalled worker, once woken, dropped or was refused its item (and went on working).
+    let w2_log = workers[1].log_text();
+    assert!(
+        w2_log.contains("lease lost") || w2_log.contains("fenced"),
+        "w2 never noticed it lost its item:\n{w2_log}"
+    );
+    assert!(queue.finalized_by(&run_id).unwrap().is_some());
+
+    // The results are those of the single-process run, bit for bit.
+    let mut results = queue.results(&run_id).unwrap();
+    results.sort_by_key(key);
+    let mut reference = reference;
+    reference.sort_by_key(key);
+    assert_eq!(results.len(), reference.len());
+    for (got, want) in results.iter().zip(&reference) {
+        assert_eq!(key(got), key(want));
+        assert_eq!(
+            (
+                got.q,
+                got.p,
+                got.a,
+                got.u,
+                got.success,
+                got.reference_success
+            ),
+            (
+                want.q,
+                want.p,
+                want.a,
+                want.u,
+                want.success,
+                want.reference_success
+            ),
+            "item {:?}",
+            key(got)
+        );
+    }
+
+    // B answers for the run with the same summary as any store reader.
+    let summary = rt
+        .block_on(client_b.get_evaluation(v1::GetEvaluationRequest {
+            run_id: run_id.clone(),
+        }))
+        .unwrap()
+        .into_inner();
+    assert_eq!(summary.state(), v1::RunState::Succeeded);
+    eprintln!(
+        "fault test: 60 items in {elapsed:.1} s on 3 workers with the faults (reference, one \
+         process: {reference_s:.1} s); w1 killed at {killed_after:.1} s holding {killed:?}, w2 \
+         stopped holding {stalled:?}, taken over at attempt {}",
+        taken_over.attempt
+    );
+}
