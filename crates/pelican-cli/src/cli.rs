@@ -43,6 +43,9 @@ pub enum Command {
     /// The built-in reference world: generate episode datasets, measure policies.
     #[command(subcommand)]
     Sim(SimCommand),
+    /// LeRobot datasets (v2.x, v3.0): import one through its mapping file (docs/lerobot.md).
+    #[command(subcommand)]
+    Lerobot(LerobotCommand),
     /// The main job on the embedded default: start the server on the demo models (or use
     /// --server), act as a policy runner against the built-in reference world, and write the
     /// policy-evaluation, action-selection and test-time-scaling tables to --out.
@@ -234,6 +237,80 @@ pub struct SimGenerateArgs {
     /// Frame height (default: the camera's, 64).
     #[arg(long)]
     pub height: Option<u32>,
+}
+
+#[derive(Debug, Subcommand)]
+pub enum LerobotCommand {
+    /// A LeRobot dataset as an episodes-v1 folder through its mapping file: clips of 17
+    /// frames for training, or with --whole-episodes one clip per episode spread over the
+    /// whole episode, for an evaluation suite's `episodes` (first frame, instruction, the
+    /// recorded trajectory, and the dataset's success label as the reference). Seeds are a
+    /// hash of each clip's first frame and action, so policies share conditions only where
+    /// their data does.
+    Import(LerobotImportArgs),
+}
+
+#[derive(Debug, clap::Args)]
+pub struct LerobotImportArgs {
+    /// The LeRobot dataset folder (meta/info.json, data/, videos/).
+    #[arg(long, value_name = "DIR")]
+    pub lerobot: PathBuf,
+    /// Its mapping TOML.
+    #[arg(long, value_name = "FILE")]
+    pub mapping: PathBuf,
+    /// Output episodes-v1 folder (must not hold a dataset yet).
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Frame size, WIDTHxHEIGHT (the model's input).
+    #[arg(long, value_name = "WxH", default_value = "64x64", value_parser = parse_size)]
+    pub size: (u32, u32),
+    /// Rows between clip frames (default: the dataset's fps / 4, the reference world's rate).
+    #[arg(long, conflicts_with = "whole_episodes")]
+    pub stride: Option<usize>,
+    /// One clip per episode over the whole episode (evaluation suites).
+    #[arg(long)]
+    pub whole_episodes: bool,
+    /// Robot registry folder (default: robots/ here, else the bundled one).
+    #[arg(long)]
+    pub robots: Option<PathBuf>,
+}
+
+/// `--lerobot DIR --mapping FILE` of the training commands.
+#[derive(Debug, Clone, clap::Args)]
+pub struct LeRobotInputArgs {
+    /// A LeRobot dataset folder (meta/info.json, data/, videos/); repeat for several. Imported
+    /// once into `<out>/lerobot/lerobot-<i>/` (an episodes-v1 folder: clips of 17 frames every
+    /// fps/4 rows, frames at --lerobot-size, skeleton action videos through the mapped camera)
+    /// and reused by a rerun.
+    #[arg(long = "lerobot", value_name = "DIR", requires = "mapping")]
+    pub lerobot: Vec<PathBuf>,
+    /// The mapping TOML of each --lerobot dataset (one for all, or one each, in order):
+    /// columns, joint order, units, unified slots, camera, instruction and success source.
+    #[arg(long, value_name = "FILE")]
+    pub mapping: Vec<PathBuf>,
+    /// Frame size of imported LeRobot clips, WIDTHxHEIGHT (the model's input).
+    #[arg(long, value_name = "WxH", default_value = "64x64", value_parser = parse_size)]
+    pub lerobot_size: (u32, u32),
+}
+
+/// `64x64` -> (64, 64); both sides even, 8..=1024.
+pub fn parse_size(text: &str) -> Result<(u32, u32), String> {
+    let (w, h) = text
+        .split_once('x')
+        .ok_or_else(|| format!("`{text}` is not WIDTHxHEIGHT"))?;
+    let side = |s: &str| -> Result<u32, String> {
+        let v: u32 = s
+            .trim()
+            .parse()
+            .map_err(|_| format!("`{s}` in `{text}` is not a whole number"))?;
+        if !(8..=1024).contains(&v) || !v.is_multiple_of(2) {
+            return Err(format!(
+                "`{v}` in `{text}` must be even and within 8..=1024"
+            ));
+        }
+        Ok(v)
+    };
+    Ok((side(w)?, side(h)?))
 }
 
 /// `--format` / `--video-codec` of the commands that write episode datasets.
@@ -701,8 +778,12 @@ pub enum EvaluatorStageArg {
 pub struct TrainEvaluatorArgs {
     /// Episode folders (`pelican sim generate`, `pelican imagine`); repeat for
     /// several tasks.
-    #[arg(long, required = true)]
+    #[arg(long, required_unless_present = "lerobot")]
     pub data: Vec<PathBuf>,
+    /// LeRobot datasets (v2.x or v3.0) to train on beside --data, each cut into clips and
+    /// labelled through its --mapping (docs/lerobot.md).
+    #[command(flatten)]
+    pub lerobot: LeRobotInputArgs,
     /// Held-out episode folders for the final validation; without them every 10th training
     /// episode is held out.
     #[arg(long)]
@@ -749,10 +830,14 @@ pub struct TrainWorldModelArgs {
     /// Latent clips (safetensors written by `LatentDataset::save`).
     #[arg(
         long,
-        conflicts_with = "episodes",
-        required_unless_present = "episodes"
+        conflicts_with_all = ["episodes", "lerobot"],
+        required_unless_present_any = ["episodes", "lerobot"]
     )]
     pub data: Option<PathBuf>,
+    /// LeRobot datasets (v2.x or v3.0) to train on beside --episodes, each cut into clips of
+    /// 17 frames and mapped through its --mapping (docs/lerobot.md).
+    #[command(flatten)]
+    pub lerobot: LeRobotInputArgs,
     /// Simulator episode folders (`pelican sim generate`): the tokenizer is fitted on them and
     /// every clip encoded once into `<out>/latents.safetensors`; each stage folder then holds
     /// the tokenizer and task table and can be served as it is.

@@ -8,6 +8,7 @@ mod embodiment;
 mod eval;
 mod evaluator;
 mod imagine;
+mod lerobot_import;
 mod rank;
 mod report;
 mod rollout;
@@ -30,6 +31,7 @@ pub fn run(cli: Cli) -> Result<(), CliError> {
         Command::Evaluator(command) => evaluator::run(command),
         Command::Train(command) => train::run(command),
         Command::Sim(command) => sim::run(command),
+        Command::Lerobot(command) => lerobot_import::run(command),
         Command::Demo(args) => demo::run(args),
         Command::Imagine(args) => imagine::run(args),
         Command::Fk(args) => embodiment::fk(args),

@@ -25,7 +25,7 @@ pub fn run(command: TrainCommand) -> Result<(), CliError> {
     }
 }
 
-fn world_model(args: TrainWorldModelArgs) -> Result<(), CliError> {
+fn world_model(mut args: TrainWorldModelArgs) -> Result<(), CliError> {
     let text = std::fs::read_to_string(&args.config).map_err(|source| CliError::Read {
         path: args.config.clone(),
         source,
@@ -41,6 +41,14 @@ fn world_model(args: TrainWorldModelArgs) -> Result<(), CliError> {
     })?;
     // Before the episodes are read or encoded: a device this build lacks fails at once.
     let device = super::backend::training_device(&args.backend.over(&keys), Component::WorldModel)?;
+    // LeRobot datasets become episode folders beside --episodes (imported once, reused).
+    let imported = super::lerobot_import::import_all(
+        &args.lerobot.lerobot,
+        &args.lerobot.mapping,
+        &args.out.join("lerobot"),
+        args.lerobot.lerobot_size,
+    )?;
+    args.episodes.extend(imported);
     if super::train_pixel::is_pixel_config(&value) {
         return super::train_pixel::run(&args, &value, &device);
     }
@@ -228,7 +236,15 @@ fn evaluator(args: TrainEvaluatorArgs) -> Result<(), CliError> {
             })
             .collect()
     };
-    let train = load(&args.data)?;
+    // LeRobot datasets become episode folders beside --data (imported once, reused).
+    let mut data = args.data.clone();
+    data.extend(super::lerobot_import::import_all(
+        &args.lerobot.lerobot,
+        &args.lerobot.mapping,
+        &args.out.join("lerobot"),
+        args.lerobot.lerobot_size,
+    )?);
+    let train = load(&data)?;
     let val = load(&args.val_data)?;
     let model_err = |e: TrainError| CliError::Model(e.to_string());
     let mut trainer =
