@@ -528,6 +528,18 @@ pub struct ServeArgs {
     /// `--data-dir`'s `runs.sqlite`, runs executed in this process.
     #[arg(long, value_name = "URL", env = "PELICAN_STORE")]
     pub store: Option<String>,
+    /// Send SelectAction and GenerateRollouts to these workers (`HOST:PORT,...`, each a `pelican
+    /// worker --addr`) instead of this process's models: each call goes whole to one worker,
+    /// chosen by power-of-two-choices on requests in flight; a worker leaves the rotation while
+    /// its health check fails and returns when it passes; a call whose worker dies is sent once
+    /// more to another. The client's deadline and cancellation reach the worker.
+    #[arg(
+        long,
+        value_delimiter = ',',
+        value_name = "ADDR,...",
+        env = "PELICAN_WORKERS"
+    )]
+    pub workers: Vec<String>,
 }
 
 #[derive(Debug, clap::Args)]

@@ -24,6 +24,10 @@ pub struct ServerConfig {
     /// Imagination sessions: open sessions per server, chunks, frames and idle time per
     /// session (docs/ARCHITECTURE.md, "Imagination sessions").
     pub sessions: pelican_engine::session::SessionConfig,
+    /// Workers (`host:port`) that answer SelectAction and GenerateRollouts for this server,
+    /// balanced by power-of-two-choices on load (`pelican serve --workers`); empty = this
+    /// process's own backends answer them.
+    pub workers: Vec<String>,
 }
 
 impl Default for ServerConfig {
@@ -35,6 +39,7 @@ impl Default for ServerConfig {
             tls: None,
             runs: pelican_engine::runs::RunManagerConfig::default(),
             sessions: pelican_engine::session::SessionConfig::default(),
+            workers: Vec::new(),
         }
     }
 }

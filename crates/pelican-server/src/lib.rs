@@ -16,6 +16,9 @@
 //! - [`observe`]: the log line of every finished call, shared by the handlers.
 //! - [`rpc_metrics`]: the Prometheus exporter with histogram buckets, and the outermost layer
 //!   that measures every call (latency by method and code, admitted and refused counts).
+//! - [`remote`]: [`remote::WorkerPool`], interactive calls sent whole to `pelican worker`
+//!   processes through tower's power-of-two-choices balancer, with health-based membership and
+//!   one retry on another worker.
 //! - [`shutdown`]: SIGINT / SIGTERM as a future.
 //! - [`tls`]: TLS and mutual TLS settings, checked from their PEM files at start-up.
 
@@ -25,6 +28,7 @@ pub mod convert;
 pub mod deadline;
 pub mod images;
 pub mod observe;
+pub mod remote;
 pub mod rpc_metrics;
 pub mod server;
 pub mod services;

@@ -53,6 +53,8 @@ pub enum ServerError {
     Tls(#[from] crate::tls::TlsError),
     #[error("invalid imagination-session limits: {0}")]
     Sessions(String),
+    #[error("--workers: {0}")]
+    Workers(String),
 }
 
 /// Installs the Prometheus exporter (plain HTTP on its own port, as operators expect for gRPC
@@ -163,6 +165,47 @@ pub async fn serve(
         },
     );
 
+    // With --workers, interactive calls go to the workers instead of this process's backends.
+    let pool = if config.workers.is_empty() {
+        None
+    } else {
+        let pool = crate::remote::WorkerPool::new(&config.workers).map_err(ServerError::Workers)?;
+        follow_pool::<SelectionServer>(health_reporter.clone(), pool.clone());
+        follow_pool::<RolloutsServer>(health_reporter.clone(), pool.clone());
+        tracing::info!(workers = ?config.workers, "interactive calls balanced across workers");
+        Some(pool)
+    };
+    let local_rollouts = pool.is_none().then(|| {
+        v1::rollouts_server::RolloutsServer::new(RolloutsService::new(
+            backends.world_model.clone(),
+            backends.embodiments.clone(),
+        ))
+        .max_decoding_message_size(limit)
+        .max_encoding_message_size(limit)
+    });
+    let local_selection = pool.is_none().then(|| {
+        v1::selection_server::SelectionServer::new(SelectionService::new(
+            selector,
+            backends.embodiments.clone(),
+        ))
+        .max_decoding_message_size(limit)
+        .max_encoding_message_size(limit)
+    });
+    let forwarded_rollouts = pool.clone().map(|pool| {
+        v1::rollouts_server::RolloutsServer::new(
+            crate::services::forwarded::ForwardedRollouts::new(pool),
+        )
+        .max_decoding_message_size(limit)
+        .max_encoding_message_size(limit)
+    });
+    let forwarded_selection = pool.map(|pool| {
+        v1::selection_server::SelectionServer::new(
+            crate::services::forwarded::ForwardedSelection::new(pool),
+        )
+        .max_decoding_message_size(limit)
+        .max_encoding_message_size(limit)
+    });
+
     let reflection = tonic_reflection::server::Builder::configure()
         .register_encoded_file_descriptor_set(pelican_proto::FILE_DESCRIPTOR_SET)
         .register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET)
@@ -203,14 +246,8 @@ pub async fn serve(
             .max_decoding_message_size(limit)
             .max_encoding_message_size(limit),
         )
-        .add_service(
-            v1::rollouts_server::RolloutsServer::new(RolloutsService::new(
-                backends.world_model.clone(),
-                backends.embodiments.clone(),
-            ))
-            .max_decoding_message_size(limit)
-            .max_encoding_message_size(limit),
-        )
+        .add_optional_service(local_rollouts)
+        .add_optional_service(forwarded_rollouts)
         .add_service(
             v1::evaluator_server::EvaluatorServer::new(EvaluatorService::new(
                 backends.evaluator.clone(),
@@ -218,14 +255,8 @@ pub async fn serve(
             .max_decoding_message_size(limit)
             .max_encoding_message_size(limit),
         )
-        .add_service(
-            v1::selection_server::SelectionServer::new(SelectionService::new(
-                selector,
-                backends.embodiments.clone(),
-            ))
-            .max_decoding_message_size(limit)
-            .max_encoding_message_size(limit),
-        )
+        .add_optional_service(local_selection)
+        .add_optional_service(forwarded_selection)
         .add_service(
             v1::imagination_server::ImaginationServer::new(ImaginationService::new(sessions))
                 .max_decoding_message_size(limit)
@@ -254,6 +285,28 @@ fn follow_health<S: NamedService>(
             } else {
                 reporter.set_not_serving::<S>().await;
             }
+        }
+    });
+}
+
+/// Reports a forwarded service SERVING while at least one worker is in the balancer.
+fn follow_pool<S: NamedService>(
+    reporter: tonic_health::server::HealthReporter,
+    pool: crate::remote::WorkerPool,
+) {
+    tokio::spawn(async move {
+        let mut last = None;
+        loop {
+            let up = !pool.healthy().is_empty();
+            if last != Some(up) {
+                if up {
+                    reporter.set_serving::<S>().await;
+                } else {
+                    reporter.set_not_serving::<S>().await;
+                }
+                last = Some(up);
+            }
+            tokio::time::sleep(crate::remote::HEALTH_INTERVAL).await;
         }
     });
 }

@@ -58,6 +58,7 @@ pub(super) fn server_config(
             ..pelican_engine::runs::RunManagerConfig::default()
         },
         sessions: pelican_engine::session::SessionConfig::default(),
+        workers: args.workers.clone(),
     })
 }
 

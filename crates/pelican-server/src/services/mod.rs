@@ -4,6 +4,7 @@
 //! - [`evaluation`]: `Evaluation`: RankPolicies, and evaluation runs on the server's backends.
 //! - [`evaluator`]: `Evaluator.ScoreRollouts` on the evaluator backend (UNAVAILABLE when the
 //!   server was started without one).
+//! - [`forwarded`]: `Selection` and `Rollouts` sent to workers (`pelican serve --workers`).
 //! - [`imagination`]: `Imagination.Session`, closed-loop imagination sessions on the world
 //!   model (scores with the evaluator when loaded; UNAVAILABLE without `--world-model DIR` or
 //!   `--robots DIR`).
@@ -15,6 +16,7 @@
 pub mod embodiments;
 pub mod evaluation;
 pub mod evaluator;
+pub mod forwarded;
 pub mod imagination;
 pub mod rollouts;
 pub mod selection;
