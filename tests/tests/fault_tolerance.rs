@@ -442,3 +442,85 @@ fn a_run_survives_killed_and_stalled_workers_and_a_killed_coordinator() {
         taken_over.attempt
     );
 }
+
+/// Scaling figures (not a check; run by hand): items per second of the same 60-item suite with
+/// 1, 2 and 3 workers on this machine, one coordinator, no faults.
+/// `cargo test -p pelican-cli --test fault_tolerance scaling -- --ignored --nocapture`
+#[test]
+#[ignore = "a measurement: run by hand for the figures in the README's deployment section"]
+fn scaling_with_one_two_and_three_workers() {
+    let Some(pg) = PrivatePostgres::start() else {
+        return;
+    };
+    let rt = tokio::runtime::Runtime::new().unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let models = Models {
+        world_model: dir.path().join("world_model"),
+        heads: dir.path().join("heads"),
+    };
+    std::fs::create_dir_all(&models.world_model).unwrap();
+    write_tiny_world_model(&models.world_model);
+    std::fs::create_dir_all(&models.heads).unwrap();
+    write_tiny_heads(&models.heads);
+    let data = dir.path().join("data");
+    for (i, p) in POLICIES.iter().enumerate() {
+        write_episode_dataset(&data.join(p), p, i, CONDITIONS + 1, ROWS);
+    }
+    let logs = dir.path().join("logs");
+    std::fs::create_dir_all(&logs).unwrap();
+    for n in 1..=3 {
+        let url = pg.create_database(&format!("scale{n}"));
+        let flags = |extra: &[&str]| -> Vec<String> {
+            let mut v: Vec<String> = extra.iter().map(|s| s.to_string()).collect();
+            v.extend(["--store".into(), url.clone()]);
+            v.extend(models.flags());
+            v
+        };
+        let mut args = flags(&["serve"]);
+        args.extend(["--suite-root".into(), data.display().to_string()]);
+        let mut coordinator = spawn(&format!("c{n}"), &logs, &args);
+        let mut workers: Vec<Node> = (0..n)
+            .map(|i| {
+                let mut args = flags(&["worker"]);
+                args.extend(["--poll-interval".into(), "50ms".into()]);
+                spawn(&format!("s{n}w{i}"), &logs, &args)
+            })
+            .collect();
+        wait_listening(&mut coordinator);
+        for w in &mut workers {
+            wait_listening(w);
+        }
+        let started = Instant::now();
+        let state = rt.block_on(async {
+            let mut client = EvaluationClient::connect(format!("http://{}", coordinator.addr))
+                .await
+                .unwrap();
+            let run_id = client
+                .start_evaluation(v1::StartEvaluationRequest {
+                    suite: Some(v1::start_evaluation_request::Suite::SuiteToml(suite_text(""))),
+                    resume_run_id: String::new(),
+                })
+                .await
+                .unwrap()
+                .into_inner()
+                .run_id;
+            let mut watch = client
+                .watch_evaluation(v1::WatchEvaluationRequest { run_id })
+                .await
+                .unwrap()
+                .into_inner();
+            let mut last = v1::RunState::Unspecified;
+            while let Some(Ok(message)) = watch.next().await {
+                last = message.state();
+            }
+            last
+        });
+        let seconds = started.elapsed().as_secs_f64();
+        assert_eq!(state, v1::RunState::Succeeded);
+        let items = POLICIES.len() * CONDITIONS;
+        eprintln!(
+            "scaling: {n} worker(s): {items} items in {seconds:.1} s = {:.2} items/s",
+            items as f64 / seconds
+        );
+    }
+}
