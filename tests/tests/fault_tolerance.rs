@@ -6,7 +6,11 @@
 //! 1. worker 1 is SIGKILLed while it holds a claimed item,
 //! 2. worker 2 is SIGSTOPped while it holds one, kept stopped past its lease until another worker
 //!    has taken the item over, then SIGCONTed (its late heartbeat or write must be refused),
-//! 3. coordinator A, which started the run, is SIGKILLed.
+//! 3. worker 3 is SIGTERMed while it holds an item (it must finish that item and exit 0),
+//! 4. coordinator A, which started the run, is SIGKILLed,
+//!
+//! and a fourth worker, loaded with other evaluator heads, runs beside them the whole time (it
+//! must claim nothing, and say why).
 //!
 //! The run must complete (seen through B's WatchEvaluation), every item scored exactly once,
 //! finalised once, with results identical to a single-process `pelican eval` of the same suite
@@ -256,6 +260,25 @@ fn a_run_survives_killed_and_stalled_workers_and_a_killed_coordinator() {
     let mut a = coordinator("coordinator_a");
     let mut b = coordinator("coordinator_b");
     let mut workers: Vec<Node> = ["w1", "w2", "w3"].iter().map(|n| worker(n)).collect();
+    // A fourth worker with other evaluator heads (one more file: another hash) must not claim.
+    let other_heads = dir.path().join("other_heads");
+    std::fs::create_dir_all(&other_heads).unwrap();
+    write_tiny_heads(&other_heads);
+    std::fs::write(other_heads.join("NOTES.txt"), "another checkpoint\n").unwrap();
+    let mut other_args = store_flags(&["worker"]);
+    let heads_at = other_args
+        .iter()
+        .position(|a| a == "--evaluator-heads")
+        .unwrap();
+    other_args[heads_at + 1] = other_heads.display().to_string();
+    other_args.extend([
+        "--worker-id".into(),
+        "w_other".into(),
+        "--poll-interval".into(),
+        "100ms".into(),
+    ]);
+    let mut other = spawn("w_other", &logs, &other_args);
+    wait_listening(&mut other);
     wait_listening(&mut a);
     wait_listening(&mut b);
     for w in &mut workers {
@@ -342,7 +365,30 @@ fn a_run_survives_killed_and_stalled_workers_and_a_killed_coordinator() {
     std::thread::sleep(Duration::from_secs_f64(LEASE_S));
     workers[1].signal("CONT");
 
-    // 3. SIGKILL the coordinator that started the run.
+    // SIGTERM worker 3 while it holds an item: it drains (finishes the item) and exits 0.
+    let draining = wait_for_claim(store, &run, "w3").expect("w3 claimed an item");
+    workers[2].signal("TERM");
+    let drained = {
+        let start = Instant::now();
+        loop {
+            if let Some(status) = workers[2].child.try_wait().unwrap() {
+                break status;
+            }
+            assert!(
+                start.elapsed() < Duration::from_secs(90),
+                "w3 did not stop after SIGTERM:\n{}",
+                workers[2].log_text()
+            );
+            std::thread::sleep(Duration::from_millis(20));
+        }
+    };
+    assert!(
+        drained.success(),
+        "w3 exited with {drained}:\n{}",
+        workers[2].log_text()
+    );
+
+    // 4. SIGKILL the coordinator that started the run.
     a.signal("KILL");
     let _ = a.child.wait();
 
@@ -396,6 +442,30 @@ fn a_run_survives_killed_and_stalled_workers_and_a_killed_coordinator() {
         "w2 never noticed it lost its item:\n{w2_log}"
     );
     assert!(queue.finalized_by(&run_id).unwrap().is_some());
+    // The drained worker finished the item it held when told to stop.
+    let drained_result = attempts
+        .iter()
+        .find(|r| r.policy == draining.0 && r.condition == draining.1)
+        .unwrap();
+    assert_eq!(
+        (drained_result.worker.as_deref(), drained_result.attempt),
+        (Some("w3"), draining.2),
+        "w3's item at SIGTERM"
+    );
+    assert!(workers[2].log_text().contains("draining"));
+    // The worker with other models claimed nothing and said why.
+    assert!(
+        attempts
+            .iter()
+            .all(|r| r.worker.as_deref() != Some("w_other"))
+    );
+    assert!(
+        other
+            .log_text()
+            .contains("not claiming this run's items: it was started with other models"),
+        "{}",
+        other.log_text()
+    );
 
     // The results are those of the single-process run, bit for bit.
     let mut results = queue.results(&run_id).unwrap();
@@ -435,6 +505,14 @@ fn a_run_survives_killed_and_stalled_workers_and_a_killed_coordinator() {
         .unwrap()
         .into_inner();
     assert_eq!(summary.state(), v1::RunState::Succeeded);
+    // A coordinator on the shared store stops cleanly on SIGTERM.
+    b.signal("TERM");
+    let stopped = b.child.wait().unwrap();
+    assert!(
+        stopped.success(),
+        "coordinator B: {stopped}\n{}",
+        b.log_text()
+    );
     eprintln!(
         "fault test: 60 items in {elapsed:.1} s on 3 workers with the faults (reference, one \
          process: {reference_s:.1} s); w1 killed at {killed_after:.1} s holding {killed:?}, w2 \
@@ -497,7 +575,9 @@ fn scaling_with_one_two_and_three_workers() {
                 .unwrap();
             let run_id = client
                 .start_evaluation(v1::StartEvaluationRequest {
-                    suite: Some(v1::start_evaluation_request::Suite::SuiteToml(suite_text(""))),
+                    suite: Some(v1::start_evaluation_request::Suite::SuiteToml(suite_text(
+                        "",
+                    ))),
                     resume_run_id: String::new(),
                 })
                 .await
@@ -523,4 +603,39 @@ fn scaling_with_one_two_and_three_workers() {
             items as f64 / seconds
         );
     }
+}
+
+/// Bad configuration stops a process before any work, naming what is wrong.
+#[test]
+fn an_unreachable_store_or_a_worker_without_one_is_refused_at_start() {
+    let closed = free_addr();
+    let url = format!("postgres://pelican:hunter2@{closed}/runs");
+    for command in ["serve", "worker"] {
+        let output = Command::new(env!("CARGO_BIN_EXE_pelican"))
+            .args([command, "--no-default-models", "--store", &url])
+            .output()
+            .unwrap();
+        let stderr = String::from_utf8_lossy(&output.stderr);
+        assert_eq!(output.status.code(), Some(2), "{command}: {stderr}");
+        assert!(
+            stderr.contains("cannot open the run store"),
+            "{command}: {stderr}"
+        );
+        assert!(stderr.contains(&closed.to_string()), "{command}: {stderr}");
+        assert!(
+            !stderr.contains("hunter2"),
+            "{command} leaked the password: {stderr}"
+        );
+    }
+    let output = Command::new(env!("CARGO_BIN_EXE_pelican"))
+        .args(["worker", "--no-default-models"])
+        .env_remove("PELICAN_STORE")
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert_eq!(output.status.code(), Some(2), "{stderr}");
+    assert!(
+        stderr.contains("--store") && stderr.contains("postgres://"),
+        "{stderr}"
+    );
 }

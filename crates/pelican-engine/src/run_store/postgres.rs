@@ -139,6 +139,22 @@ pub struct ItemRow {
     pub worker: Option<String>,
 }
 
+/// The locked connection (present: [`PostgresStore::client`] makes sure).
+struct ClientGuard<'a>(MutexGuard<'a, Option<Client>>);
+
+impl std::ops::Deref for ClientGuard<'_> {
+    type Target = Client;
+    fn deref(&self) -> &Client {
+        self.0.as_ref().expect("connected by PostgresStore::client")
+    }
+}
+
+impl std::ops::DerefMut for ClientGuard<'_> {
+    fn deref_mut(&mut self) -> &mut Client {
+        self.0.as_mut().expect("connected by PostgresStore::client")
+    }
+}
+
 /// Who wrote a stored result (for inspection and tests).
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct ResultAttempt {
@@ -151,7 +167,30 @@ pub struct ResultAttempt {
 /// The PostgreSQL run store and work queue.
 pub struct PostgresStore {
     url: String,
-    client: Mutex<Client>,
+    /// Always `Some` until drop (see the `Drop` impl).
+    client: Mutex<Option<Client>>,
+}
+
+impl Drop for PostgresStore {
+    /// The blocking client closes its connection on a runtime of its own, which panics on a
+    /// thread that drives async tasks; a store dropped there (a server shutting down) hands its
+    /// client to a plain thread to close.
+    fn drop(&mut self) {
+        let client = self
+            .client
+            .get_mut()
+            .unwrap_or_else(std::sync::PoisonError::into_inner)
+            .take();
+        if let Some(client) = client {
+            if tokio::runtime::Handle::try_current().is_ok() {
+                let _ = std::thread::Builder::new()
+                    .name("pelican-pg-close".into())
+                    .spawn(move || drop(client));
+            } else {
+                drop(client);
+            }
+        }
+    }
 }
 
 impl std::fmt::Debug for PostgresStore {
@@ -219,20 +258,20 @@ impl PostgresStore {
         migrate(&mut client, url)?;
         Ok(Self {
             url: url.to_string(),
-            client: Mutex::new(client),
+            client: Mutex::new(Some(client)),
         })
     }
 
     /// The connection, reopened first when the server closed it.
-    fn client(&self) -> Result<MutexGuard<'_, Client>, StoreError> {
+    fn client(&self) -> Result<ClientGuard<'_>, StoreError> {
         let mut guard = self
             .client
             .lock()
             .unwrap_or_else(std::sync::PoisonError::into_inner);
-        if guard.is_closed() {
-            *guard = open_client(&self.url)?;
+        if guard.as_ref().is_none_or(Client::is_closed) {
+            *guard = Some(open_client(&self.url)?);
         }
-        Ok(guard)
+        Ok(ClientGuard(guard))
     }
 
     /// The schema version stored in the database.
