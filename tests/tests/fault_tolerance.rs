@@ -639,3 +639,152 @@ fn an_unreachable_store_or_a_worker_without_one_is_refused_at_start() {
         "{stderr}"
     );
 }
+
+/// Percentile `q` (0..=1) of sorted `values` (nearest rank).
+fn percentile(sorted: &[f64], q: f64) -> f64 {
+    let rank = ((q * sorted.len() as f64).ceil() as usize).clamp(1, sorted.len());
+    sorted[rank - 1]
+}
+
+/// SelectAction calls answered by a worker, from its log.
+fn answered(node: &Node) -> usize {
+    node.log_text()
+        .lines()
+        .filter(|l| l.contains("SelectAction") && l.contains("request finished"))
+        .count()
+}
+
+/// The balancing figures (not a check; run by hand): SelectAction latency percentiles through a
+/// coordinator with `--workers` over two `pelican worker` processes, first both at full speed,
+/// then with one slowed (stopped 150 ms of every 200 ms by SIGSTOP/SIGCONT), 4 callers x 25
+/// calls each, distinct seeds (no cache hits).
+/// `cargo test -p pelican-cli --test fault_tolerance balancing -- --ignored --nocapture`
+#[test]
+#[ignore = "a measurement: run by hand for the figures in the README's deployment section"]
+fn balancing_with_one_slowed_worker() {
+    use pelican_engine::embodiment::Embodiments;
+    use pelican_tests::fixtures::{SIZE, TASKS, initial_frame, panda_trajectory, small_camera};
+    let Some(pg) = PrivatePostgres::start() else {
+        return;
+    };
+    let url = pg.create_database("balancing");
+    let rt = tokio::runtime::Runtime::new().unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let models = Models {
+        world_model: dir.path().join("world_model"),
+        heads: dir.path().join("heads"),
+    };
+    std::fs::create_dir_all(&models.world_model).unwrap();
+    write_tiny_world_model(&models.world_model);
+    std::fs::create_dir_all(&models.heads).unwrap();
+    write_tiny_heads(&models.heads);
+    let logs = dir.path().join("logs");
+    std::fs::create_dir_all(&logs).unwrap();
+    let mut workers: Vec<Node> = ["fast", "slowed"]
+        .iter()
+        .map(|name| {
+            let mut args = vec!["worker".to_string(), "--store".into(), url.clone()];
+            args.extend(models.flags());
+            spawn(name, &logs, &args)
+        })
+        .collect();
+    for w in &mut workers {
+        wait_listening(w);
+    }
+    let mut coordinator_args = vec!["serve".to_string(), "--no-default-models".into()];
+    coordinator_args.extend([
+        "--workers".into(),
+        format!("{},{}", workers[0].addr, workers[1].addr),
+    ]);
+    let mut coordinator = spawn("coordinator", &logs, &coordinator_args);
+    wait_listening(&mut coordinator);
+    std::thread::sleep(Duration::from_secs(2));
+    let emb = Embodiments::load(&pelican_embodiment::registry::bundled_robots_dir()).unwrap();
+    let request = move |seed: u64| v1::SelectActionRequest {
+        initial_frame: Some(initial_frame(SIZE)),
+        instruction: TASKS[0].into(),
+        checklist: Some(v1::Checklist {
+            success_criteria: vec!["the cube is lifted".into()],
+            failure_modes: vec!["the gripper misses the cube".into()],
+        }),
+        robot: "franka_panda".into(),
+        camera: Some(small_camera(&emb)),
+        candidates: (0..4).map(|m| panda_trajectory(m, ROWS)).collect(),
+        lambda: Some(0.5),
+        seed,
+        ..Default::default()
+    };
+    let request = std::sync::Arc::new(request);
+    let phase = |name: &str, first_seed: u64| {
+        let before = (answered(&workers[0]), answered(&workers[1]));
+        let latencies = rt.block_on(async {
+            let channel =
+                tonic::transport::Channel::from_shared(format!("http://{}", coordinator.addr))
+                    .unwrap()
+                    .connect()
+                    .await
+                    .unwrap();
+            let mut callers = Vec::new();
+            for caller in 0..4u64 {
+                let channel = channel.clone();
+                let request = request.clone();
+                callers.push(tokio::spawn(async move {
+                    let mut client =
+                        pelican_proto::v1::selection_client::SelectionClient::new(channel);
+                    let mut times = Vec::new();
+                    for call in 0..25u64 {
+                        let started = Instant::now();
+                        client
+                            .select_action(request(first_seed + caller * 1000 + call))
+                            .await
+                            .unwrap();
+                        times.push(started.elapsed().as_secs_f64() * 1e3);
+                    }
+                    times
+                }));
+            }
+            let mut all = Vec::new();
+            for caller in callers {
+                all.extend(caller.await.unwrap());
+            }
+            all
+        });
+        let mut sorted = latencies;
+        sorted.sort_by(f64::total_cmp);
+        std::thread::sleep(Duration::from_millis(300));
+        let after = (answered(&workers[0]), answered(&workers[1]));
+        eprintln!(
+            "balancing, {name}: {} calls, p50 {:.0} ms, p95 {:.0} ms, p99 {:.0} ms, max {:.0} ms; \
+             answered by the fast worker {}, by the other {}",
+            sorted.len(),
+            percentile(&sorted, 0.5),
+            percentile(&sorted, 0.95),
+            percentile(&sorted, 0.99),
+            sorted[sorted.len() - 1],
+            after.0 - before.0,
+            after.1 - before.1
+        );
+    };
+    phase("both workers at full speed", 1);
+    // Slow the second worker: stopped 150 ms of every 200 ms.
+    let slowed_pid = workers[1].pid();
+    let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let duty = {
+        let stop = stop.clone();
+        std::thread::spawn(move || {
+            while !stop.load(std::sync::atomic::Ordering::Relaxed) {
+                let _ = Command::new("kill")
+                    .args(["-STOP", &slowed_pid.to_string()])
+                    .status();
+                std::thread::sleep(Duration::from_millis(150));
+                let _ = Command::new("kill")
+                    .args(["-CONT", &slowed_pid.to_string()])
+                    .status();
+                std::thread::sleep(Duration::from_millis(50));
+            }
+        })
+    };
+    phase("one worker slowed (stopped 75 % of the time)", 100_000);
+    stop.store(true, std::sync::atomic::Ordering::Relaxed);
+    duty.join().unwrap();
+}
