@@ -240,3 +240,32 @@ pub fn write_episode_dataset(dir: &Path, name: &str, policy: usize, n: usize, ro
     );
     std::fs::write(dir.join(pelican_data::episodes::MANIFEST_FILE), manifest).unwrap();
 }
+
+/// The checklist of the tiny selection requests.
+pub fn checklist() -> v1::Checklist {
+    v1::Checklist {
+        success_criteria: vec!["the cube is lifted".into()],
+        failure_modes: vec!["the gripper misses the cube".into()],
+    }
+}
+
+/// A SelectAction request for the tiny checkpoints: `candidates` Panda trajectories of `rows`
+/// rows from the fixture frame, utility weight 0.5, rollout seed `seed`.
+pub fn select_request(
+    emb: &Embodiments,
+    candidates: usize,
+    rows: usize,
+    seed: u64,
+) -> v1::SelectActionRequest {
+    v1::SelectActionRequest {
+        initial_frame: Some(initial_frame(SIZE)),
+        instruction: TASKS[0].into(),
+        checklist: Some(checklist()),
+        robot: "franka_panda".into(),
+        camera: Some(small_camera(emb)),
+        candidates: (0..candidates).map(|m| panda_trajectory(m, rows)).collect(),
+        lambda: Some(0.5),
+        seed,
+        ..Default::default()
+    }
+}

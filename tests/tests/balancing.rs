@@ -1,6 +1,6 @@
 //! Balanced interactive serving (`pelican serve --workers`): a coordinator without models sends
-//! each SelectAction whole to one of two workers, answers exactly what a worker answers for the
-//! same request, keeps answering when a worker goes away (the failed call is sent to the other,
+//! each SelectAction (and GenerateRollouts) whole to one of two workers, answers exactly what a
+//! worker answers for the same request, keeps answering when a worker goes away (the failed call is sent to the other,
 //! the dead worker leaves the rotation), refuses with UNAVAILABLE naming the workers when none is
 //! healthy. (That the client's deadline goes with the call is a unit test of
 //! `pelican_server::remote`.)
@@ -12,12 +12,12 @@ use pelican_engine::embodiment::Embodiments;
 use pelican_engine::evaluator::{EvaluatorHandle, EvaluatorQueueConfig};
 use pelican_engine::world_model::{WorldModelHandle, WorldModelQueueConfig};
 use pelican_proto::v1;
+use pelican_proto::v1::rollouts_client::RolloutsClient;
 use pelican_proto::v1::selection_client::SelectionClient;
 use pelican_server::{Backends, ServerConfig};
 use pelican_tests::TestServer;
 use pelican_tests::fixtures::{
-    ROWS, SIZE, TASKS, initial_frame, panda_trajectory, small_camera, tiny_evaluator_paths,
-    write_tiny_heads, write_tiny_world_model,
+    ROWS, select_request, tiny_evaluator_paths, write_tiny_heads, write_tiny_world_model,
 };
 use tonic::Code;
 
@@ -52,20 +52,7 @@ async fn worker(dir: &std::path::Path) -> TestServer {
 }
 
 fn request(emb: &Embodiments, seed: u64) -> v1::SelectActionRequest {
-    v1::SelectActionRequest {
-        initial_frame: Some(initial_frame(SIZE)),
-        instruction: TASKS[0].into(),
-        checklist: Some(v1::Checklist {
-            success_criteria: vec!["the cube is lifted".into()],
-            failure_modes: vec!["the gripper misses the cube".into()],
-        }),
-        robot: "franka_panda".into(),
-        camera: Some(small_camera(emb)),
-        candidates: (0..3).map(|m| panda_trajectory(m, ROWS)).collect(),
-        lambda: Some(0.5),
-        seed,
-        ..Default::default()
-    }
+    select_request(emb, 3, ROWS, seed)
 }
 
 /// Waits until the coordinator's Selection health says `serving`.
@@ -130,6 +117,45 @@ async fn calls_go_to_healthy_workers_and_survive_one_going_away() {
         assert_eq!(got.chosen_index, want.chosen_index);
         assert_eq!(got.candidates, want.candidates);
     }
+
+    // GenerateRollouts streams through the coordinator the same frames as from a worker.
+    let rollouts = v1::GenerateRolloutsRequest {
+        candidates: select_request(&emb, 2, ROWS, 21).candidates,
+        initial_frame: select_request(&emb, 1, ROWS, 21).initial_frame,
+        instruction: select_request(&emb, 1, ROWS, 21).instruction,
+        robot: "franka_panda".into(),
+        camera: select_request(&emb, 1, ROWS, 21).camera,
+        seed: 21,
+        ..Default::default()
+    };
+    let frames = |mut stream: tonic::Streaming<v1::RolloutCandidate>| async move {
+        let mut all = Vec::new();
+        while let Some(candidate) = stream.message().await.unwrap() {
+            all.push((candidate.candidate_index, candidate.frames));
+        }
+        all.sort_by_key(|(i, _)| *i);
+        all
+    };
+    let mut direct_rollouts = RolloutsClient::new(w1.channel().await);
+    let want = frames(
+        direct_rollouts
+            .generate_rollouts(rollouts.clone())
+            .await
+            .unwrap()
+            .into_inner(),
+    )
+    .await;
+    let mut coordinator_rollouts = RolloutsClient::new(coordinator.channel().await);
+    let got = frames(
+        coordinator_rollouts
+            .generate_rollouts(rollouts)
+            .await
+            .unwrap()
+            .into_inner(),
+    )
+    .await;
+    assert_eq!(got.len(), 2);
+    assert_eq!(got, want);
 
     // Worker 1 goes away: every call still answers (a call sent to it is sent to worker 2).
     w1.shutdown().await.unwrap();

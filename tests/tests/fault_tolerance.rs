@@ -101,6 +101,39 @@ impl Models {
     }
 }
 
+/// The files every scale-out scenario uses: the tiny models, one dataset per policy and a
+/// folder for the processes' logs, in a temporary folder.
+struct Files {
+    dir: tempfile::TempDir,
+    models: Models,
+    data: PathBuf,
+    logs: PathBuf,
+}
+
+fn files() -> Files {
+    let dir = tempfile::tempdir().unwrap();
+    let models = Models {
+        world_model: dir.path().join("world_model"),
+        heads: dir.path().join("heads"),
+    };
+    std::fs::create_dir_all(&models.world_model).unwrap();
+    write_tiny_world_model(&models.world_model);
+    std::fs::create_dir_all(&models.heads).unwrap();
+    write_tiny_heads(&models.heads);
+    let data = dir.path().join("data");
+    for (i, p) in POLICIES.iter().enumerate() {
+        write_episode_dataset(&data.join(p), p, i, CONDITIONS + 1, ROWS);
+    }
+    let logs = dir.path().join("logs");
+    std::fs::create_dir_all(&logs).unwrap();
+    Files {
+        dir,
+        models,
+        data,
+        logs,
+    }
+}
+
 fn spawn(name: &str, dir: &Path, args: &[String]) -> Node {
     let addr = free_addr();
     let log = dir.join(format!("{name}.log"));
@@ -181,21 +214,12 @@ fn a_run_survives_killed_and_stalled_workers_and_a_killed_coordinator() {
         return;
     };
     let url = pg.create_database("fault");
-    let dir = tempfile::tempdir().unwrap();
-    let models = Models {
-        world_model: dir.path().join("world_model"),
-        heads: dir.path().join("heads"),
-    };
-    std::fs::create_dir_all(&models.world_model).unwrap();
-    write_tiny_world_model(&models.world_model);
-    std::fs::create_dir_all(&models.heads).unwrap();
-    write_tiny_heads(&models.heads);
-    let data = dir.path().join("data");
-    for (i, p) in POLICIES.iter().enumerate() {
-        write_episode_dataset(&data.join(p), p, i, CONDITIONS + 1, ROWS);
-    }
-    let logs = dir.path().join("logs");
-    std::fs::create_dir_all(&logs).unwrap();
+    let Files {
+        dir,
+        models,
+        data,
+        logs,
+    } = files();
 
     // The single-process reference: the same suite, seed and models, SQLite, in-process.
     let reference_suite = data.join("reference.toml");
@@ -531,21 +555,12 @@ fn scaling_with_one_two_and_three_workers() {
         return;
     };
     let rt = tokio::runtime::Runtime::new().unwrap();
-    let dir = tempfile::tempdir().unwrap();
-    let models = Models {
-        world_model: dir.path().join("world_model"),
-        heads: dir.path().join("heads"),
-    };
-    std::fs::create_dir_all(&models.world_model).unwrap();
-    write_tiny_world_model(&models.world_model);
-    std::fs::create_dir_all(&models.heads).unwrap();
-    write_tiny_heads(&models.heads);
-    let data = dir.path().join("data");
-    for (i, p) in POLICIES.iter().enumerate() {
-        write_episode_dataset(&data.join(p), p, i, CONDITIONS + 1, ROWS);
-    }
-    let logs = dir.path().join("logs");
-    std::fs::create_dir_all(&logs).unwrap();
+    let Files {
+        dir: _dir,
+        models,
+        data,
+        logs,
+    } = files();
     for n in 1..=3 {
         let url = pg.create_database(&format!("scale{n}"));
         let flags = |extra: &[&str]| -> Vec<String> {
@@ -663,23 +678,18 @@ fn answered(node: &Node) -> usize {
 #[ignore = "a measurement: run by hand for the figures in the README's deployment section"]
 fn balancing_with_one_slowed_worker() {
     use pelican_engine::embodiment::Embodiments;
-    use pelican_tests::fixtures::{SIZE, TASKS, initial_frame, panda_trajectory, small_camera};
+    use pelican_tests::fixtures::select_request;
     let Some(pg) = PrivatePostgres::start() else {
         return;
     };
     let url = pg.create_database("balancing");
     let rt = tokio::runtime::Runtime::new().unwrap();
-    let dir = tempfile::tempdir().unwrap();
-    let models = Models {
-        world_model: dir.path().join("world_model"),
-        heads: dir.path().join("heads"),
-    };
-    std::fs::create_dir_all(&models.world_model).unwrap();
-    write_tiny_world_model(&models.world_model);
-    std::fs::create_dir_all(&models.heads).unwrap();
-    write_tiny_heads(&models.heads);
-    let logs = dir.path().join("logs");
-    std::fs::create_dir_all(&logs).unwrap();
+    let Files {
+        dir: _dir,
+        models,
+        logs,
+        ..
+    } = files();
     let mut workers: Vec<Node> = ["fast", "slowed"]
         .iter()
         .map(|name| {
@@ -700,20 +710,7 @@ fn balancing_with_one_slowed_worker() {
     wait_listening(&mut coordinator);
     std::thread::sleep(Duration::from_secs(2));
     let emb = Embodiments::load(&pelican_embodiment::registry::bundled_robots_dir()).unwrap();
-    let request = move |seed: u64| v1::SelectActionRequest {
-        initial_frame: Some(initial_frame(SIZE)),
-        instruction: TASKS[0].into(),
-        checklist: Some(v1::Checklist {
-            success_criteria: vec!["the cube is lifted".into()],
-            failure_modes: vec!["the gripper misses the cube".into()],
-        }),
-        robot: "franka_panda".into(),
-        camera: Some(small_camera(&emb)),
-        candidates: (0..4).map(|m| panda_trajectory(m, ROWS)).collect(),
-        lambda: Some(0.5),
-        seed,
-        ..Default::default()
-    };
+    let request = move |seed: u64| select_request(&emb, 4, ROWS, seed);
     let request = std::sync::Arc::new(request);
     let phase = |name: &str, first_seed: u64| {
         let before = (answered(&workers[0]), answered(&workers[1]));

@@ -19,8 +19,8 @@ use pelican_proto::v1::selection_client::SelectionClient;
 use pelican_server::{Backends, ServerConfig};
 use pelican_tests::TestServer;
 use pelican_tests::fixtures::{
-    ROWS, SIZE, TASKS, initial_frame, panda_trajectory, small_camera, tiny_evaluator_paths,
-    write_tiny_heads, write_tiny_world_model,
+    ROWS, SIZE, TASKS, checklist, initial_frame, panda_trajectory, select_request, small_camera,
+    tiny_evaluator_paths, write_tiny_heads, write_tiny_world_model,
 };
 use pelican_tests::gate::{GateControl, GatedBackbone};
 use tonic::Code;
@@ -90,32 +90,6 @@ async fn start_gated(
         },
         gate,
     )
-}
-
-fn checklist() -> v1::Checklist {
-    v1::Checklist {
-        success_criteria: vec!["the cube is lifted".into()],
-        failure_modes: vec!["the gripper misses the cube".into()],
-    }
-}
-
-fn select_request(
-    emb: &Embodiments,
-    candidates: usize,
-    rows: usize,
-    seed: u64,
-) -> v1::SelectActionRequest {
-    v1::SelectActionRequest {
-        initial_frame: Some(initial_frame(SIZE)),
-        instruction: TASKS[0].into(),
-        checklist: Some(checklist()),
-        robot: "franka_panda".into(),
-        camera: Some(small_camera(emb)),
-        candidates: (0..candidates).map(|m| panda_trajectory(m, rows)).collect(),
-        lambda: Some(0.5),
-        seed,
-        ..Default::default()
-    }
 }
 
 fn argmax(candidates: &[v1::CandidateResult]) -> u32 {

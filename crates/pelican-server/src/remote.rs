@@ -54,7 +54,7 @@ pub struct ForwardError(#[source] BoxError);
 
 /// The balancer as a service with a concrete error type (see [`ForwardError`]).
 #[derive(Clone)]
-struct Forward(Http);
+pub struct Forward(Http);
 
 impl tower::Service<http::Request<Body>> for Forward {
     type Response = http::Response<Body>;
@@ -219,29 +219,14 @@ impl WorkerPool {
         &self,
         request: Request<v1::SelectActionRequest>,
     ) -> Result<Response<v1::SelectActionResponse>, Status> {
-        let deadline = crate::deadline::of(&request);
-        let (metadata, _, message) = request.into_parts();
-        self.any_healthy()?;
-        let mut last = None;
-        for _ in 0..2 {
-            let outgoing = outgoing(&metadata, message.clone(), deadline)?;
-            let mut client =
-                v1::selection_client::SelectionClient::new(Forward(self.balanced.clone()))
-                    .max_decoding_message_size(usize::MAX)
-                    .max_encoding_message_size(usize::MAX);
-            let call = client.select_action(outgoing);
-            match within(deadline, call).await {
-                Err(status) => match self.failed_worker(&status) {
-                    Some(addr) => {
-                        tracing::warn!(worker = %addr, %status, "worker failed; retrying the call on another");
-                        last = Some(status);
-                    }
-                    None => return Err(status),
-                },
-                ok => return ok,
-            }
-        }
-        Err(last.unwrap_or_else(|| Status::unavailable("no worker answered")))
+        self.forward(request, |service, outgoing| async move {
+            v1::selection_client::SelectionClient::new(service)
+                .max_decoding_message_size(usize::MAX)
+                .max_encoding_message_size(usize::MAX)
+                .select_action(outgoing)
+                .await
+        })
+        .await
     }
 
     /// Sends GenerateRollouts to a worker and relays its stream; retried on another worker only
@@ -250,18 +235,35 @@ impl WorkerPool {
         &self,
         request: Request<v1::GenerateRolloutsRequest>,
     ) -> Result<Response<tonic::Streaming<v1::RolloutCandidate>>, Status> {
+        self.forward(request, |service, outgoing| async move {
+            v1::rollouts_client::RolloutsClient::new(service)
+                .max_decoding_message_size(usize::MAX)
+                .max_encoding_message_size(usize::MAX)
+                .generate_rollouts(outgoing)
+                .await
+        })
+        .await
+    }
+
+    /// One call through the balancer with the caller's metadata and deadline, sent once more
+    /// (to another worker: the failed one is out of the balancer by then) when its worker fails
+    /// at the transport. Answers a worker gave, errors included, are relayed as they are.
+    async fn forward<T: Clone, R, F, Fut>(
+        &self,
+        request: Request<T>,
+        call: F,
+    ) -> Result<Response<R>, Status>
+    where
+        F: Fn(Forward, Request<T>) -> Fut,
+        Fut: std::future::Future<Output = Result<Response<R>, Status>>,
+    {
         let deadline = crate::deadline::of(&request);
         let (metadata, _, message) = request.into_parts();
         self.any_healthy()?;
         let mut last = None;
         for _ in 0..2 {
             let outgoing = outgoing(&metadata, message.clone(), deadline)?;
-            let mut client =
-                v1::rollouts_client::RolloutsClient::new(Forward(self.balanced.clone()))
-                    .max_decoding_message_size(usize::MAX)
-                    .max_encoding_message_size(usize::MAX);
-            let call = client.generate_rollouts(outgoing);
-            match within(deadline, call).await {
+            match within(deadline, call(Forward(self.balanced.clone()), outgoing)).await {
                 Err(status) => match self.failed_worker(&status) {
                     Some(addr) => {
                         tracing::warn!(worker = %addr, %status, "worker failed; retrying the call on another");

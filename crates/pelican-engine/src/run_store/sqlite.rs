@@ -416,64 +416,8 @@ mod tests {
         }
     }
 
-    #[test]
-    fn runs_round_trip_and_are_unique() {
-        let dir = tempfile::tempdir().unwrap();
-        let store = SqliteStore::open(dir.path()).unwrap();
-        let models = vec![ModelVersion {
-            component: "evaluator".into(),
-            name: "tiny".into(),
-            sha256: "cd".into(),
-        }];
-        store.create_run(&new_run("r1", &models)).unwrap();
-        assert!(matches!(
-            store.create_run(&new_run("r1", &models)),
-            Err(StoreError::Exists(_))
-        ));
-        let run = store.get_run("r1").unwrap();
-        assert_eq!(run.state, RunState::Pending);
-        assert_eq!(run.models, models);
-        assert_eq!(run.suite_dir, PathBuf::from("/suites"));
-        store
-            .mark_running("r1", &process_identity(), &models)
-            .unwrap();
-        let run = store.get_run("r1").unwrap();
-        assert_eq!(run.state, RunState::Running);
-        assert_eq!(run.owner.as_deref(), Some(process_identity().as_str()));
-        // Read from the store by the process that owns it: its task is not running it.
-        assert!(run.is_interrupted());
-        store
-            .finish("r1", RunState::Failed, Some("deadline exceeded"))
-            .unwrap();
-        let run = store.get_run("r1").unwrap();
-        assert_eq!(
-            (run.state, run.error.as_deref()),
-            (RunState::Failed, Some("deadline exceeded"))
-        );
-        assert!(run.finished.is_some());
-        assert!(matches!(
-            store.get_run("nope"),
-            Err(StoreError::NotFound(_))
-        ));
-        assert_eq!(store.run_ids().unwrap(), vec!["r1".to_string()]);
-    }
-
-    #[test]
-    fn writing_an_item_twice_keeps_one_row() {
-        let dir = tempfile::tempdir().unwrap();
-        let store = SqliteStore::open(dir.path()).unwrap();
-        store.create_run(&new_run("r1", &[])).unwrap();
-        assert!(store.insert_result("r1", &result("a", 0, 0.9)).unwrap());
-        assert!(store.insert_result("r1", &result("a", 1, 0.1)).unwrap());
-        // The same item again, even with other numbers: ignored, the first stays.
-        assert!(!store.insert_result("r1", &result("a", 0, 0.2)).unwrap());
-        let rows = store.results("r1").unwrap();
-        assert_eq!(rows.len(), 2);
-        assert_eq!(rows[0], result("a", 0, 0.9));
-        assert_eq!(store.result_count("r1").unwrap(), 2);
-        // Results need their run.
-        assert!(store.insert_result("r2", &result("a", 0, 0.9)).is_err());
-    }
+    // The store's contract (round trips, unique runs, first result kept) is checked against
+    // both stores by tests/tests/run_store.rs; here what only SQLite has.
 
     #[test]
     fn store_survives_reopening_in_wal_mode() {
