@@ -540,6 +540,26 @@ pub struct ServeArgs {
         env = "PELICAN_WORKERS"
     )]
     pub workers: Vec<String>,
+    /// Imagination sessions (Imagination.Session) open at once on this server; one more gets
+    /// RESOURCE_EXHAUSTED naming this limit.
+    #[arg(long, default_value_t = pelican_engine::session::DEFAULT_MAX_OPEN as u64,
+          value_parser = clap::value_parser!(u64).range(1..=65_536))]
+    pub max_sessions: u64,
+    /// Action chunks one imagination session may send; one more gets INVALID_ARGUMENT.
+    #[arg(long, default_value_t = pelican_engine::session::DEFAULT_MAX_CHUNKS as u64,
+          value_parser = clap::value_parser!(u64).range(1..=1_000_000))]
+    pub session_max_chunks: u64,
+    /// Frames one imagination session may reach, its first frame included (2 up to the
+    /// evaluator's clip limit); a chunk that would pass it gets INVALID_ARGUMENT. Each session's
+    /// working memory for this many frames is admitted against --memory-budget when it opens.
+    #[arg(long, default_value_t = pelican_engine::session::MAX_SESSION_FRAMES as u64,
+          value_parser = clap::value_parser!(u64)
+              .range(2..=pelican_engine::session::MAX_SESSION_FRAMES as u64))]
+    pub session_max_frames: u64,
+    /// Longest wait for a session client's next message (e.g. `60s`); a session idle longer is
+    /// closed with DEADLINE_EXCEEDED and its memory freed.
+    #[arg(long, default_value = "60s", value_parser = parse_duration)]
+    pub session_idle: std::time::Duration,
 }
 
 #[derive(Debug, clap::Args)]

@@ -139,3 +139,36 @@ fn calibrate_json_matches_scikit_learn() {
         assert!(v[key].is_number(), "{key} missing: {stdout}");
     }
 }
+
+#[test]
+fn session_limits_are_serve_flags_with_their_bounds() {
+    let (code, stdout, _) = pelican(&["serve", "--help"]);
+    assert_eq!(code, 0);
+    for flag in [
+        "--max-sessions",
+        "--session-max-chunks",
+        "--session-max-frames",
+        "--session-idle",
+        "--store",
+        "--workers",
+    ] {
+        assert!(stdout.contains(flag), "serve --help lacks {flag}");
+    }
+    // Out-of-range values are refused before anything loads, naming the flag and the range.
+    for (flag, value, range) in [
+        ("--session-max-frames", "1", "2..=512"),
+        ("--session-max-frames", "513", "2..=512"),
+        ("--max-sessions", "0", "1..=65536"),
+        ("--session-max-chunks", "0", "1..=1000000"),
+    ] {
+        let (code, _, stderr) = pelican(&["serve", "--no-default-models", flag, value]);
+        assert_eq!(code, 2, "{flag} {value}: {stderr}");
+        assert!(
+            stderr.contains(flag) && stderr.contains(range),
+            "{flag} {value}: {stderr}"
+        );
+    }
+    let (code, _, stderr) = pelican(&["serve", "--no-default-models", "--session-idle", "0s"]);
+    assert_eq!(code, 2, "{stderr}");
+    assert!(stderr.contains("--session-idle"), "{stderr}");
+}

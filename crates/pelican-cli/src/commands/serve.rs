@@ -57,9 +57,19 @@ pub(super) fn server_config(
             store: Some(store),
             ..pelican_engine::runs::RunManagerConfig::default()
         },
-        sessions: pelican_engine::session::SessionConfig::default(),
+        sessions: pelican_engine::session::SessionConfig {
+            open: pelican_engine::session::OpenSessions::new(usize_of(args.max_sessions)),
+            max_chunks: usize_of(args.session_max_chunks),
+            max_frames: usize_of(args.session_max_frames),
+            idle: args.session_idle,
+        },
         workers: args.workers.clone(),
     })
+}
+
+/// A flag value clap bounded far below `usize::MAX`.
+fn usize_of(value: u64) -> usize {
+    usize::try_from(value).unwrap_or(usize::MAX)
 }
 
 /// `--store` parsed and, for a shared store, connected once (the schema created or migrated;
