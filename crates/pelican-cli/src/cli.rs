@@ -244,9 +244,9 @@ pub enum LerobotCommand {
     /// A LeRobot dataset as an episodes-v1 folder through its mapping file: clips of 17
     /// frames for training, or with --whole-episodes one clip per episode spread over the
     /// whole episode, for an evaluation suite's `episodes` (first frame, instruction, the
-    /// recorded trajectory, and the dataset's success label as the reference). Seeds are a
-    /// hash of each clip's first frame and action, so policies share conditions only where
-    /// their data does.
+    /// recorded trajectory, and the dataset's success label as the reference). Seeds are the
+    /// episodes' recorded `seed` field where there is one, else a hash of each clip's first
+    /// frame and action, so policies share conditions only where their data does.
     Import(LerobotImportArgs),
 }
 

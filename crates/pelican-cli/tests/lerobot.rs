@@ -129,7 +129,7 @@ fn sim_generate_exports_lerobot_and_train_imports_it() {
     assert!(LeRobotDataset::open(&lerobot).is_ok());
 
     // `pelican lerobot import --whole-episodes`: one clip per episode for a suite, the
-    // dataset's labels as the reference, seeds a hash of each first frame and action
+    // dataset's labels as the reference, the recorded seeds as the initial-condition ids
     let mapping = franka_mapping(tmp.path());
     let suite_data = tmp.path().join("suite-data");
     let imported = ok(&pelican(
@@ -144,26 +144,9 @@ fn sim_generate_exports_lerobot_and_train_imports_it() {
     let whole = EpisodeDataset::load(&suite_data).unwrap();
     assert_eq!(whole.success, source.success);
     assert_eq!(whole.unified, source.unified);
-    let mut seeds = whole.seed.clone();
-    seeds.dedup();
     assert_eq!(
-        seeds.len(),
-        source.episodes,
-        "distinct conditions get distinct seeds"
-    );
-    let again = tmp.path().join("suite-data-again");
-    ok(&pelican(
-        &["lerobot", "import", "--whole-episodes"],
-        &[
-            ("--lerobot", &lerobot),
-            ("--mapping", &mapping),
-            ("--out", &again),
-        ],
-    ));
-    assert_eq!(
-        EpisodeDataset::load(&again).unwrap().seed,
-        whole.seed,
-        "the same data, the same seeds"
+        whole.seed, source.seed,
+        "the recorded `seed` field is the condition id"
     );
 
     // train the evaluator on it through the mapping: the import is the simulator's data

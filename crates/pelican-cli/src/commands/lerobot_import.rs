@@ -250,6 +250,12 @@ pub fn import(
         if instruction.is_empty() {
             instruction = episode.instruction.clone();
         }
+        let recorded_seed = dataset.episodes()[i]
+            .fields
+            .get("seed")
+            .copied()
+            .filter(|s| s.fract() == 0.0 && (0.0..9.0e15).contains(s))
+            .map(|s| s as u64);
         for c in 0..clips_of(length) {
             let rows = rows_of(c, length);
             let unified: Vec<[f64; UNIFIED_DIM]> =
@@ -274,12 +280,20 @@ pub fn import(
                         )
                     })?;
             let last = rows[CLIP_FRAMES - 1] == length - 1;
-            // The initial-condition id: a hash of the clip's first frame and first action row,
-            // so that two datasets share seeds only where they share initial conditions (an
-            // evaluation suite's matched-action check compares them), never by position.
-            let mut id = rgb[0].as_raw().clone();
-            id.extend(unified[0].iter().flat_map(|v| (*v as f32).to_le_bytes()));
-            let seed = fnv1a(&id) >> 1;
+            // The initial-condition id an evaluation suite's matched-action check compares:
+            // the episode's recorded `seed` field where the dataset has one (pelican's exports
+            // do; a clip after the first gets a hash of it and the clip number), else a hash
+            // of the clip's decoded first frame and first action row, so that two datasets
+            // share seeds only where they share initial conditions, never by position.
+            let seed = match (recorded_seed, c) {
+                (Some(s), 0) => s,
+                (Some(s), c) => fnv1a(&[s.to_le_bytes(), (c as u64).to_le_bytes()].concat()) >> 1,
+                (None, _) => {
+                    let mut id = rgb[0].as_raw().clone();
+                    id.extend(unified[0].iter().flat_map(|v| (*v as f32).to_le_bytes()));
+                    fnv1a(&id) >> 1
+                }
+            };
             let success = last && episode.success == Some(true);
             writer.write(
                 clip,
