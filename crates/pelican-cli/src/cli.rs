@@ -149,6 +149,18 @@ pub struct ImagineArgs {
     pub limit: Option<usize>,
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
+    /// Evaluator model folder: each imagined rollout is also scored (q, p, a, u), the scores
+    /// kept in the manifest's `evaluator_scores` and, with `--format lerobot`, as the episode
+    /// fields `evaluator.q`, `evaluator.p`, `evaluator.a`, `evaluator.u`.
+    #[arg(long)]
+    pub evaluator: Option<PathBuf>,
+    /// PEFT LoRA adapter folder of --evaluator.
+    #[arg(long, requires = "evaluator")]
+    pub evaluator_adapter: Option<PathBuf>,
+    /// Folder with `heads.safetensors` + `heads.json` of --evaluator (default: the adapter,
+    /// else the model folder).
+    #[arg(long, requires = "evaluator")]
+    pub evaluator_heads: Option<PathBuf>,
     /// Device and precision of the model backends.
     #[command(flatten)]
     pub backend: BackendArgs,

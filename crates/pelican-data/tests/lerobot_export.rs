@@ -464,7 +464,15 @@ fn episodes_v1_exports_as_lerobot_v30() {
             episodes: 0,
             successes: 0,
             generator: "pelican-data tests".into(),
-            extra: Default::default(),
+            // as `pelican imagine --evaluator` records them
+            extra: serde_json::json!({"evaluator_scores": [
+                {"q": 0.9, "p": 1.0, "a": 0.95, "u": 0.92},
+                {"q": 0.1, "p": 0.5, "a": 0.8, "u": 0.3},
+                {"q": 0.7, "p": 0.75, "a": 0.9, "u": 0.66},
+            ]})
+            .as_object()
+            .unwrap()
+            .clone(),
         })
         .unwrap();
     let out = tmp.path().join("lerobot");
@@ -495,6 +503,9 @@ fn episodes_v1_exports_as_lerobot_v30() {
         assert_eq!(e.meta.fields["seed"], 77.0 + i as f64);
         assert_eq!(e.meta.fields["policy"], (i % 2) as f64);
         assert_eq!(e.meta.fields["success"], f64::from(u8::from(i != 1)));
+        let q = [0.9, 0.1, 0.7][i];
+        assert_eq!(e.meta.fields["evaluator.q"], q);
+        assert_eq!(e.meta.fields["evaluator.u"], [0.92, 0.3, 0.66][i]);
         let unified = unified_of(i);
         for (t, row) in unified.iter().enumerate() {
             let want: Vec<f64> = row.iter().map(|&v| v as f32 as f64).collect();
@@ -518,6 +529,18 @@ fn episodes_v1_exports_as_lerobot_v30() {
             assert!(psnr(got.as_raw(), want.as_raw()) > MIN_PSNR_DB);
         }
     }
+    // scores that do not fit the episodes are refused before anything is written
+    let manifest_path = src.join("manifest.json");
+    let text = std::fs::read_to_string(&manifest_path).unwrap();
+    std::fs::write(&manifest_path, text.replace("\"q\": 0.7", "\"q\": null")).unwrap();
+    let other = tmp.path().join("lerobot-bad-scores");
+    let err = episodes_to_lerobot(&src, &other, EncodeOptions::default(), None).unwrap_err();
+    assert!(
+        err.to_string().contains("episode 2: no finite `q`"),
+        "{err}"
+    );
+    assert!(!other.exists());
+    std::fs::write(&manifest_path, text).unwrap();
     // a second export to the same folder is refused, the first left intact
     let err = episodes_to_lerobot(&src, &out, EncodeOptions::default(), None).unwrap_err();
     assert!(err.to_string().contains("already exists"), "{err}");

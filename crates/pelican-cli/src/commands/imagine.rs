@@ -3,6 +3,8 @@
 //! world model's predictions of each episode's own actions from its first frame, and whose
 //! labels are the simulator's for those actions. This is the evaluator's LoRA data of report
 //! Sec. 4.1: generated videos labelled by executing the same actions in the simulator.
+//! With `--evaluator DIR` each rollout is also scored (q, p, a, u in the manifest's
+//! `evaluator_scores`, one object per episode).
 //! With `--format lerobot` the same folder is exported as a LeRobot v3.0 dataset
 //! (`super::sim::write_dataset`; the manifest's `source` block lands in `meta/info.json`).
 
@@ -12,9 +14,13 @@ use std::path::Path;
 use candle_core::{DType, Device, Tensor};
 use pelican_embodiment::CameraSpec;
 use pelican_engine::embodiment::{CameraInput, Embodiments, Layout, TrajectoryInput};
+use pelican_engine::evaluator::{
+    EvaluatorHandle, EvaluatorPaths, EvaluatorQueueConfig, ScoreInput, ValidScoreRollouts,
+};
 use pelican_engine::world_model::{
     RolloutsInput, ValidGenerateRollouts, WorldModelHandle, WorldModelQueueConfig,
 };
+use pelican_models::evaluator::RgbFrame;
 
 use crate::cli::ImagineArgs;
 use crate::error::CliError;
@@ -84,6 +90,25 @@ pub fn run(args: ImagineArgs) -> Result<(), CliError> {
         .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
     );
     let heartbeat = crate::progress::heartbeat(&bar, "pelican imagine");
+    let evaluator = args
+        .evaluator
+        .as_ref()
+        .map(|model_dir| {
+            EvaluatorHandle::load(
+                &EvaluatorPaths {
+                    model_dir: model_dir.clone(),
+                    adapter_dir: args.evaluator_adapter.clone(),
+                    heads_dir: args.evaluator_heads.clone(),
+                },
+                &EvaluatorQueueConfig {
+                    capacity: 1,
+                    max_batch: 1,
+                    backend: args.backend.config(),
+                },
+            )
+        })
+        .transpose()?;
+    let mut scores: Vec<serde_json::Value> = Vec::new();
     let mut predicted: Vec<u8> = Vec::with_capacity(count * f * h * w * 3);
     for i in 0..count {
         let first = rgb
@@ -131,6 +156,26 @@ pub fn run(args: ImagineArgs) -> Result<(), CliError> {
                 frames.len()
             )));
         }
+        if let Some(evaluator) = &evaluator {
+            let video = frames
+                .iter()
+                .map(|im| RgbFrame {
+                    width: im.width() as usize,
+                    height: im.height() as usize,
+                    data: im.as_raw().clone(),
+                })
+                .collect();
+            let request = ValidScoreRollouts::new(ScoreInput {
+                videos: vec![video],
+                instruction: instruction.clone(),
+                checklist: manifest.task.checklist.clone(),
+                lambda: None,
+                tau_succ: None,
+            })?;
+            let report = runtime.block_on(evaluator.score(request, None))?;
+            let s = &report.scores[0];
+            scores.push(serde_json::json!({"q": s.q, "p": s.p, "a": s.a, "u": s.u}));
+        }
         for frame in frames {
             predicted.extend_from_slice(frame.as_raw());
         }
@@ -149,6 +194,12 @@ pub fn run(args: ImagineArgs) -> Result<(), CliError> {
         Tensor::from_vec(predicted, (count, f, h, w, 3), &Device::Cpu).map_err(model)?,
     );
     manifest.episodes = count;
+    if evaluator.is_some() {
+        manifest.extra.insert(
+            pelican_data::lerobot::from_episodes::SCORES_KEY.into(),
+            serde_json::Value::Array(scores),
+        );
+    }
     manifest.extra.insert(
         "source".into(),
         serde_json::json!({

@@ -24,6 +24,12 @@ use crate::episodes::packed::{PackedFile, TensorSpan, f32s};
 use crate::episodes::{TENSORS_FILE, UNIFIED_DIM, read_manifest};
 use crate::error::{DataError, Result};
 
+/// Manifest key of per-episode evaluator scores (`[{"q", "p", "a", "u"}, ...]`, one object per
+/// episode), which `pelican imagine --evaluator` writes; exported as episode fields
+/// `evaluator.q`, `evaluator.p`, `evaluator.a`, `evaluator.u`.
+pub const SCORES_KEY: &str = "evaluator_scores";
+const SCORE_FIELDS: [&str; 4] = ["q", "p", "a", "u"];
+
 /// Video key of the skeleton action video.
 pub const ACTION_VIDEO_KEY: &str = "pelican.action_video";
 
@@ -91,6 +97,37 @@ pub fn episodes_to_lerobot(
     let policy = scalars(&mut file, "policy", Dtype::U32, 4)?;
     let seed = scalars(&mut file, "seed", Dtype::I64, 8)?;
 
+    // evaluator scores of imagined rollouts, checked before anything is written
+    let scores: Option<Vec<[f64; 4]>> = match manifest.extra.get(SCORES_KEY) {
+        None => None,
+        Some(value) => {
+            let manifest_path = src.join(crate::episodes::MANIFEST_FILE);
+            let bad = |reason: String| {
+                crate::error::format_error(&manifest_path, format!("`{SCORES_KEY}`: {reason}"))
+            };
+            let list = value.as_array().ok_or_else(|| bad("not an array".into()))?;
+            if list.len() != manifest.episodes {
+                return Err(bad(format!(
+                    "{} entries for {} episodes",
+                    list.len(),
+                    manifest.episodes
+                )));
+            }
+            let mut out = Vec::with_capacity(list.len());
+            for (i, entry) in list.iter().enumerate() {
+                let mut row = [0.0; 4];
+                for (k, name) in SCORE_FIELDS.iter().enumerate() {
+                    row[k] = entry
+                        .get(name)
+                        .and_then(|v| v.as_f64())
+                        .filter(|v| v.is_finite())
+                        .ok_or_else(|| bad(format!("episode {i}: no finite `{name}`")))?;
+                }
+                out.push(row);
+            }
+            Some(out)
+        }
+    };
     let camera_key = format!(
         "observation.images.{}",
         if manifest.camera.is_empty() {
@@ -137,8 +174,14 @@ pub fn episodes_to_lerobot(
             })
             .collect(),
         episode_fields: ["success", "progress", "valid", "policy", "seed"]
-            .map(String::from)
-            .to_vec(),
+            .iter()
+            .map(|s| s.to_string())
+            .chain(
+                scores
+                    .iter()
+                    .flat_map(|_| SCORE_FIELDS.iter().map(|k| format!("evaluator.{k}"))),
+            )
+            .collect(),
         encode,
         // the policy names and the source manifest's own block, for people and for pelican
         info_extra: BTreeMap::from([(
@@ -186,13 +229,18 @@ pub fn episodes_to_lerobot(
                 frames_of(&mut file, &action_video, i)?,
             ),
         ]);
-        let fields = BTreeMap::from([
+        let mut fields = BTreeMap::from([
             ("success".to_string(), success[i]),
             ("progress".to_string(), progress[i]),
             ("valid".to_string(), valid[i]),
             ("policy".to_string(), policy[i]),
             ("seed".to_string(), seed[i]),
         ]);
+        if let Some(scores) = &scores {
+            for (k, name) in SCORE_FIELDS.iter().enumerate() {
+                fields.insert(format!("evaluator.{name}"), scores[i][k]);
+            }
+        }
         writer
             .add_episode(&EpisodeInput {
                 task: &manifest.task.instruction,
