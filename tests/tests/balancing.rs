@@ -2,15 +2,17 @@
 //! each SelectAction (and GenerateRollouts) whole to one of two workers, answers exactly what a
 //! worker answers for the same request, keeps answering when a worker goes away (the failed call is sent to the other,
 //! the dead worker leaves the rotation), refuses with UNAVAILABLE naming the workers when none is
-//! healthy. (That the client's deadline goes with the call is a unit test of
-//! `pelican_server::remote`.)
+//! healthy, and stops the worker's work when the caller goes away. (That the client's deadline
+//! goes with the call is a unit test of `pelican_server::remote`.)
 
+use std::sync::Arc;
 use std::time::Duration;
 
 use pelican_embodiment::registry::bundled_robots_dir;
+use pelican_engine::backend::BackendConfig;
 use pelican_engine::embodiment::Embodiments;
 use pelican_engine::evaluator::{EvaluatorHandle, EvaluatorQueueConfig};
-use pelican_engine::world_model::{WorldModelHandle, WorldModelQueueConfig};
+use pelican_engine::world_model::{WorldModelHandle, WorldModelQueueConfig, load_backbone};
 use pelican_proto::v1;
 use pelican_proto::v1::rollouts_client::RolloutsClient;
 use pelican_proto::v1::selection_client::SelectionClient;
@@ -19,6 +21,7 @@ use pelican_tests::TestServer;
 use pelican_tests::fixtures::{
     ROWS, select_request, tiny_evaluator_paths, write_tiny_heads, write_tiny_world_model,
 };
+use pelican_tests::gate::GatedBackbone;
 use tonic::Code;
 
 /// Writes the models every worker loads (workers of one pool serve the same models).
@@ -170,4 +173,64 @@ async fn calls_go_to_healthy_workers_and_survive_one_going_away() {
     let error = client.select_action(request(&emb, 9)).await.unwrap_err();
     assert_eq!(error.code(), Code::Unavailable, "{error:?}");
     assert!(error.message().contains("no healthy worker"), "{error:?}");
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_caller_that_goes_away_stops_the_work_on_the_worker() {
+    let models = tempfile::tempdir().unwrap();
+    write_models(models.path());
+    // The worker's world model holds every job at a gate before it starts.
+    let backbone = load_backbone(
+        &models.path().join("world_model"),
+        &BackendConfig::default(),
+        8,
+    )
+    .unwrap();
+    let (gated, gate) = GatedBackbone::new(backbone, 0);
+    let gate = Arc::new(gate);
+    let emb = Embodiments::load(&bundled_robots_dir()).unwrap();
+    let worker = TestServer::start_with(
+        ServerConfig::default(),
+        Backends {
+            world_model: Some(
+                WorldModelHandle::start(Box::new(gated), &WorldModelQueueConfig::default())
+                    .unwrap(),
+            ),
+            evaluator: Some(
+                EvaluatorHandle::load(
+                    &tiny_evaluator_paths(&models.path().join("heads")),
+                    &EvaluatorQueueConfig::default(),
+                )
+                .unwrap(),
+            ),
+            embodiments: Some(emb.clone()),
+        },
+    )
+    .await;
+    let coordinator = TestServer::start_with(
+        ServerConfig {
+            workers: vec![worker.addr.to_string()],
+            ..ServerConfig::default()
+        },
+        Backends::default(),
+    )
+    .await;
+    wait_health(coordinator.addr, true).await;
+    let mut client = SelectionClient::new(coordinator.channel().await);
+    let call = tokio::spawn(async move { client.select_action(request(&emb, 5)).await });
+    // The job reached the worker's model thread; then the caller goes away.
+    gate.wait_entered().await;
+    call.abort();
+    assert!(call.await.unwrap_err().is_cancelled());
+    // Give the resets time to travel caller -> coordinator -> worker, then let the job go on.
+    tokio::time::sleep(Duration::from_millis(500)).await;
+    gate.open();
+    let control = gate.clone();
+    let cancelled = tokio::task::spawn_blocking(move || control.cancelled_at_release())
+        .await
+        .unwrap();
+    assert!(
+        cancelled,
+        "the worker kept working for a caller that had gone"
+    );
 }
