@@ -201,6 +201,21 @@ fn suite_text(data_prefix: &str) -> String {
     )
 }
 
+/// Starts the scenario's suite (inline, paths relative to the coordinator's suite root).
+async fn start_suite(client: &mut EvaluationClient<tonic::transport::Channel>) -> String {
+    client
+        .start_evaluation(v1::StartEvaluationRequest {
+            suite: Some(v1::start_evaluation_request::Suite::SuiteToml(suite_text(
+                "",
+            ))),
+            resume_run_id: String::new(),
+        })
+        .await
+        .unwrap()
+        .into_inner()
+        .run_id
+}
+
 fn key(r: &StoredResult) -> (String, u64) {
     (r.policy.clone(), r.condition)
 }
@@ -314,17 +329,7 @@ fn a_run_survives_killed_and_stalled_workers_and_a_killed_coordinator() {
         let mut client_a = EvaluationClient::connect(format!("http://{}", a.addr))
             .await
             .unwrap();
-        client_a
-            .start_evaluation(v1::StartEvaluationRequest {
-                suite: Some(v1::start_evaluation_request::Suite::SuiteToml(suite_text(
-                    "",
-                ))),
-                resume_run_id: String::new(),
-            })
-            .await
-            .unwrap()
-            .into_inner()
-            .run_id
+        start_suite(&mut client_a).await
     });
     let started = Instant::now();
 
@@ -588,17 +593,7 @@ fn scaling_with_one_two_and_three_workers() {
             let mut client = EvaluationClient::connect(format!("http://{}", coordinator.addr))
                 .await
                 .unwrap();
-            let run_id = client
-                .start_evaluation(v1::StartEvaluationRequest {
-                    suite: Some(v1::start_evaluation_request::Suite::SuiteToml(suite_text(
-                        "",
-                    ))),
-                    resume_run_id: String::new(),
-                })
-                .await
-                .unwrap()
-                .into_inner()
-                .run_id;
+            let run_id = start_suite(&mut client).await;
             let mut watch = client
                 .watch_evaluation(v1::WatchEvaluationRequest { run_id })
                 .await

@@ -285,35 +285,9 @@ impl PostgresStore {
     /// Creates `run` in state `running` (owner [`QUEUE_OWNER`]) together with its work items,
     /// in one transaction.
     pub fn enqueue_run(&self, run: &NewRun<'_>, items: &[(String, u64)]) -> Result<(), StoreError> {
-        let models = serde_json::to_string(run.models).map_err(|e| StoreError::Corrupt {
-            run: run.id.to_string(),
-            reason: e.to_string(),
-        })?;
-        let now = unix_now();
         let mut client = self.client()?;
         let mut tx = client.transaction()?;
-        let inserted = tx.execute(
-            "INSERT INTO runs (id, suite_name, suite_text, suite_sha256, suite_dir, inputs_sha256,
-                 state, error, total, models, models_sha256, owner, created, updated, finished)
-             VALUES ($1, $2, $3, $4, $5, $6, 'running', NULL, $7, $8, $9, $10, $11, $11, NULL)
-             ON CONFLICT (id) DO NOTHING",
-            &[
-                &run.id,
-                &run.suite_name,
-                &run.suite_text,
-                &run.suite_sha256,
-                &run.suite_dir.to_string_lossy().as_ref(),
-                &run.inputs_sha256,
-                &(run.total as i64),
-                &models,
-                &models_sha256(run.models),
-                &QUEUE_OWNER,
-                &now,
-            ],
-        )?;
-        if inserted == 0 {
-            return Err(StoreError::Exists(run.id.to_string()));
-        }
+        insert_run(&mut tx, run, RunState::Running, Some(QUEUE_OWNER))?;
         let statement = tx.prepare(
             "INSERT INTO items (run_id, policy, condition) VALUES ($1, $2, $3)
              ON CONFLICT DO NOTHING",
@@ -617,6 +591,44 @@ fn migrate(client: &mut Client, url: &str) -> Result<(), StoreError> {
     Ok(())
 }
 
+/// Inserts `run` in `state` with `owner`; [`StoreError::Exists`] if its id is taken.
+fn insert_run(
+    client: &mut impl postgres::GenericClient,
+    run: &NewRun<'_>,
+    state: RunState,
+    owner: Option<&str>,
+) -> Result<(), StoreError> {
+    let models = serde_json::to_string(run.models).map_err(|e| StoreError::Corrupt {
+        run: run.id.to_string(),
+        reason: e.to_string(),
+    })?;
+    let now = unix_now();
+    let inserted = client.execute(
+        "INSERT INTO runs (id, suite_name, suite_text, suite_sha256, suite_dir, inputs_sha256,
+             state, error, total, models, models_sha256, owner, created, updated, finished)
+         VALUES ($1, $2, $3, $4, $5, $6, $7, NULL, $8, $9, $10, $11, $12, $12, NULL)
+         ON CONFLICT (id) DO NOTHING",
+        &[
+            &run.id,
+            &run.suite_name,
+            &run.suite_text,
+            &run.suite_sha256,
+            &run.suite_dir.to_string_lossy().as_ref(),
+            &run.inputs_sha256,
+            &state.as_str(),
+            &(run.total as i64),
+            &models,
+            &models_sha256(run.models),
+            &owner,
+            &now,
+        ],
+    )?;
+    if inserted == 0 {
+        return Err(StoreError::Exists(run.id.to_string()));
+    }
+    Ok(())
+}
+
 fn insert_result_row(
     tx: &mut postgres::Transaction<'_>,
     run_id: &str,
@@ -711,33 +723,7 @@ impl RunStore for PostgresStore {
     }
 
     fn create_run(&self, run: &NewRun<'_>) -> Result<(), StoreError> {
-        let models = serde_json::to_string(run.models).map_err(|e| StoreError::Corrupt {
-            run: run.id.to_string(),
-            reason: e.to_string(),
-        })?;
-        let now = unix_now();
-        let inserted = self.client()?.execute(
-            "INSERT INTO runs (id, suite_name, suite_text, suite_sha256, suite_dir, inputs_sha256,
-                 state, error, total, models, models_sha256, owner, created, updated, finished)
-             VALUES ($1, $2, $3, $4, $5, $6, 'pending', NULL, $7, $8, $9, NULL, $10, $10, NULL)
-             ON CONFLICT (id) DO NOTHING",
-            &[
-                &run.id,
-                &run.suite_name,
-                &run.suite_text,
-                &run.suite_sha256,
-                &run.suite_dir.to_string_lossy().as_ref(),
-                &run.inputs_sha256,
-                &(run.total as i64),
-                &models,
-                &models_sha256(run.models),
-                &now,
-            ],
-        )?;
-        if inserted == 0 {
-            return Err(StoreError::Exists(run.id.to_string()));
-        }
-        Ok(())
+        insert_run(&mut *self.client()?, run, RunState::Pending, None)
     }
 
     fn run(&self, id: &str) -> Result<Option<RunRecord>, StoreError> {
