@@ -371,10 +371,11 @@ async fn plan_for(
         }
         Ok(Arc::new(plan))
     })
-    .await
-    .map_err(|e| e.to_string());
-    // Store errors are not remembered (the next claim tries again); refusals are.
-    let remember = !matches!(&loaded, Err(e) if e.contains("run store"));
+    .await;
+    // A store that cannot be reached now is not remembered (the next claim tries again);
+    // refusals of the run (other models, other episodes, a bad suite) are.
+    let remember = !matches!(&loaded, Err(EngineError::Unavailable { .. }));
+    let loaded = loaded.map_err(|e| e.to_string());
     if remember {
         plans.insert(run_id.to_string(), loaded.clone());
     }
