@@ -26,7 +26,46 @@ pub(crate) fn contiguous_f32<'a>(
     }
 }
 
-/// GELU with the exact erf form, `0.5 x (1 + erf(x / sqrt 2))`.
+/// erf on f32 as a rational function of `x^2` on `[-4, 4]` (the approximation XLA and Eigen
+/// use for f32; beyond 4, erf is 1 to f32 precision): max absolute error 3.7e-7 against the
+/// exact function, about 6 ulp at 1. Plain arithmetic, so the loops over it vectorise; libm's
+/// scalar `erff` took a sixth of a pixel-model training step when profiled
+/// (docs/benchmarks.md).
+#[inline(always)]
+pub fn erf_f32_fast(x: f32) -> f32 {
+    // The published coefficients, as given (f32 rounds them).
+    #[allow(clippy::excessive_precision)]
+    const ALPHA: [f32; 7] = [
+        -2.72614225801306e-10,
+        2.77068142495902e-08,
+        -2.10102402082508e-06,
+        -5.69250639462346e-05,
+        -7.34990630326855e-04,
+        -2.95459980854025e-03,
+        -1.60960333262415e-02,
+    ];
+    #[allow(clippy::excessive_precision)]
+    const BETA: [f32; 5] = [
+        -1.45660718464996e-05,
+        -2.13374055278905e-04,
+        -1.68282697438203e-03,
+        -7.37332916720468e-03,
+        -1.42647390514189e-02,
+    ];
+    let x = x.clamp(-4.0, 4.0);
+    let x2 = x * x;
+    let mut p = 0.0f32;
+    for a in ALPHA {
+        p = p * x2 + a;
+    }
+    let mut q = 0.0f32;
+    for b in BETA {
+        q = q * x2 + b;
+    }
+    x * p / q
+}
+
+/// GELU with the exact erf form, `0.5 x (1 + erf(x / sqrt 2))` (erf by [`erf_f32_fast`]).
 #[derive(Debug, Clone, Copy)]
 struct GeluErf;
 
@@ -43,7 +82,7 @@ impl CustomOp1 for GeluErf {
         let x = contiguous_f32(storage, layout, self.name())?;
         let y: Vec<f32> = x
             .iter()
-            .map(|&v| 0.5 * v * (1.0 + candle_core::cpu::erf::erf_f32(v * INV_SQRT_2)))
+            .map(|&v| 0.5 * v * (1.0 + erf_f32_fast(v * INV_SQRT_2)))
             .collect();
         Ok((CpuStorage::F32(y), layout.shape().clone()))
     }
@@ -64,7 +103,7 @@ impl CustomOp1 for GeluErfGrad {
         let y: Vec<f32> = x
             .iter()
             .map(|&v| {
-                let cdf = 0.5 * (1.0 + candle_core::cpu::erf::erf_f32(v * INV_SQRT_2));
+                let cdf = 0.5 * (1.0 + erf_f32_fast(v * INV_SQRT_2));
                 cdf + v * INV_SQRT_2PI * (-0.5 * v * v).exp()
             })
             .collect();
@@ -279,6 +318,20 @@ pub fn layer_norm_no_affine(x: &Tensor, eps: f64) -> Result<Tensor> {
 mod tests {
     use super::*;
     use candle_core::{Device, Var};
+
+    #[test]
+    fn fast_erf_is_within_its_stated_error_of_the_exact_function() {
+        let mut worst = 0f64;
+        for i in -12_000..=12_000 {
+            let x = i as f32 / 2_000.0;
+            let exact = candle_core::cpu::erf::erf_f64(f64::from(x));
+            worst = worst.max((f64::from(erf_f32_fast(x)) - exact).abs());
+        }
+        assert!(worst < 4e-7, "max |erf error| {worst}");
+        assert!(worst > 0.0, "compared against itself");
+        assert_eq!(erf_f32_fast(0.0), 0.0);
+        assert_eq!(erf_f32_fast(-1.5), -erf_f32_fast(1.5));
+    }
 
     #[test]
     fn fused_gelu_matches_composite_in_value_and_gradient() -> Result<()> {

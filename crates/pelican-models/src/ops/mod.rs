@@ -13,8 +13,11 @@
 //! - `conv3d`: causal 3-D convolution as a sum of per-temporal-tap 2-D convolutions (candle has
 //!   no conv3d).
 //! - `linear`: a bias-optional linear layer for tensors of any rank.
+//! - `channel`: `CustomOp` bias add and FiLM modulation on channel-last tensors, whose
+//!   backward sums run along contiguous rows instead of candle's strided reductions.
 
 pub mod attention;
+pub mod channel;
 pub mod conv3d;
 pub mod fused;
 pub mod linear;

@@ -8,6 +8,7 @@ use candle_nn::{Init, VarBuilder};
 
 use super::config::PixelConfig;
 use super::im2col::im2col_3x3;
+use crate::ops::channel::{bias_add, film};
 use crate::ops::fused::{gelu, layer_norm_no_affine};
 
 const LN_EPS: f64 = 1e-5;
@@ -39,10 +40,7 @@ impl Dense {
         let dims = x.dims().to_vec();
         let fan_in = self.w.dim(0)?;
         let rows = x.elem_count() / fan_in;
-        let y = x
-            .reshape((rows, fan_in))?
-            .matmul(&self.w)?
-            .broadcast_add(&self.b)?;
+        let y = bias_add(&x.reshape((rows, fan_in))?.matmul(&self.w)?, &self.b)?;
         let mut out = dims;
         let last = out.len() - 1;
         out[last] = self.w.dim(1)?;
@@ -93,12 +91,11 @@ impl ResBlock {
         let h = self
             .conv1
             .forward(&gelu(&layer_norm_no_affine(x, LN_EPS)?)?)?;
-        let film = self.film.forward(emb)?.reshape((b, 1, 1, 2 * self.c_out))?;
-        let gamma = film.narrow(D::Minus1, 0, self.c_out)?;
-        let beta = film.narrow(D::Minus1, self.c_out, self.c_out)?;
-        let h = layer_norm_no_affine(&h, LN_EPS)?
-            .broadcast_mul(&(gamma + 1.0)?)?
-            .broadcast_add(&beta)?;
+        let modulation = self.film.forward(emb)?;
+        debug_assert_eq!(modulation.dims(), &[b, 2 * self.c_out]);
+        let gamma = modulation.narrow(D::Minus1, 0, self.c_out)?;
+        let beta = modulation.narrow(D::Minus1, self.c_out, self.c_out)?;
+        let h = film(&layer_norm_no_affine(&h, LN_EPS)?, &gamma, &beta)?;
         let h = self.conv2.forward(&gelu(&h)?)?;
         let skip = match &self.skip {
             Some(s) => s.forward(x)?,
