@@ -1,6 +1,7 @@
 //! `pelican`: the command-line face of pelican.
 //!
 //! Module map:
+//! - [`allocator`]: glibc malloc settings for model work, applied at start-up.
 //! - [`cli`]: the clap definition of every subcommand and flag.
 //! - [`commands`]: one module per subcommand (`serve`, `rank`, `calibrate`, `evaluator`).
 //! - [`config_file`]: `serve --config FILE` (TOML keys = serve's flags).
@@ -12,6 +13,7 @@
 //! Exit codes: 0 success, 2 error (bad input, failed server); 1 is reserved for a failed
 //! evaluation gate.
 
+mod allocator;
 mod cli;
 mod commands;
 mod config_file;
@@ -23,6 +25,7 @@ mod progress;
 use clap::Parser;
 
 fn main() -> std::process::ExitCode {
+    allocator::tune_for_model_work();
     let args = match config_file::expand(std::env::args_os().collect()) {
         Ok(args) => args,
         Err(error) => {
