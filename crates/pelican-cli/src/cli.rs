@@ -890,6 +890,11 @@ pub struct TrainWorldModelArgs {
     /// Output folder: one checkpoint folder per stage (`<i>_<stage>/`).
     #[arg(long)]
     pub out: PathBuf,
+    /// Pixel backbone only: start a new run from the weights of this serving checkpoint (same
+    /// model config), with the config's own schedule and fresh optimiser moments — a
+    /// fine-tuning stage. Ignored when --out already holds a run's state (it resumes).
+    #[arg(long, value_name = "DIR")]
+    pub init_from: Option<PathBuf>,
     /// Device and precision of the training (training runs in `f32`); the config's `device` /
     /// `dtype` keys (strings, as the flags) apply when the flags are not given.
     #[command(flatten)]

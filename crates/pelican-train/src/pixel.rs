@@ -66,6 +66,11 @@ pub struct PixelTrainConfig {
     pub seed: u64,
     /// Steps between checkpoints (weights, optimiser, state).
     pub checkpoint_every: u64,
+    /// A serving checkpoint of the same model config whose weights start a new run (a
+    /// fine-tuning stage with its own schedule; the optimiser's moments start at zero). Only
+    /// read when the output folder holds no state yet: a resumed run continues its own weights.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub init_from: Option<PathBuf>,
 }
 
 impl Default for PixelTrainConfig {
@@ -89,6 +94,7 @@ impl Default for PixelTrainConfig {
             gripper_slots: vec![7, 21],
             seed: 0,
             checkpoint_every: 250,
+            init_from: None,
         }
     }
 }
@@ -479,6 +485,21 @@ pub struct PixelTrainSummary {
     pub parameters: usize,
 }
 
+/// Loads the weights of the serving checkpoint `dir` into `varmap`, refusing one written for
+/// another model config (every tensor's shape would otherwise have to match by luck).
+fn load_initial_weights(dir: &Path, model: &PixelConfig, varmap: &VarMap) -> Result<()> {
+    let theirs = pelican_models::pixel::read_config(dir)?;
+    if &theirs != model {
+        return Err(WorldModelError::Checkpoint {
+            path: dir.to_path_buf(),
+            reason: "init_from: its config.json differs from this run's model config".into(),
+        });
+    }
+    let mut vm = varmap.clone();
+    vm.load(dir.join("model.safetensors"))?;
+    Ok(())
+}
+
 /// Trains (or resumes training of) a pixel-space world model into `out`: the serving
 /// checkpoint (`config.json`, `model.safetensors`) plus `optimizer.safetensors`,
 /// `train_state.json` and `loss_log.jsonl`, written every `checkpoint_every` steps and at the
@@ -572,6 +593,8 @@ pub fn train_pixel_world_model_on(
         vm.load(out.join("model.safetensors"))?;
         opt.load(&out.join(OPTIM_FILE))?;
         start = state.step;
+    } else if let Some(init) = &cfg.init_from {
+        load_initial_weights(init, &cfg.model, &varmap)?;
     }
     let started = std::time::Instant::now();
     let mut log = std::fs::OpenOptions::new()
@@ -702,6 +725,59 @@ mod tests {
                 .to_scalar::<f32>()?;
             assert!(d == 0.0, "{name} differs by {d} after resuming");
         }
+        Ok(())
+    }
+
+    #[test]
+    fn a_run_started_from_a_checkpoint_continues_its_weights() -> Result<()> {
+        let model = PixelConfig::test_tiny(1);
+        let data = moving_square(&model, 6, 5);
+        let first = PixelTrainConfig {
+            model: model.clone(),
+            steps: 30,
+            batch: 4,
+            lr: 5e-3,
+            warmup_steps: 2,
+            ..PixelTrainConfig::default()
+        };
+        let a = tempfile::tempdir().map_err(|s| io(Path::new("tmp"), s))?;
+        let mut first_losses = Vec::new();
+        train_pixel_world_model(&first, &data, a.path(), &mut |p| {
+            first_losses.push(p.loss);
+            true
+        })?;
+        // A new run from those weights, another seed and its own schedule: its first loss is
+        // the trained model's, not a fresh initialisation's.
+        let tuned = PixelTrainConfig {
+            seed: 7,
+            steps: 5,
+            init_from: Some(a.path().to_path_buf()),
+            ..first.clone()
+        };
+        let b = tempfile::tempdir().map_err(|s| io(Path::new("tmp"), s))?;
+        let mut tuned_losses = Vec::new();
+        train_pixel_world_model(&tuned, &data, b.path(), &mut |p| {
+            tuned_losses.push(p.loss);
+            true
+        })?;
+        let trained: f64 = first_losses[25..].iter().sum::<f64>() / 5.0;
+        assert!(
+            tuned_losses[0] < 0.5 * (first_losses[0] + trained),
+            "first loss {} is not near the trained {trained} (fresh: {})",
+            tuned_losses[0],
+            first_losses[0]
+        );
+
+        // Another model size is refused, naming the field.
+        let mut other = model.clone();
+        other.embed_dim += 8;
+        let wrong = PixelTrainConfig {
+            model: other,
+            ..tuned.clone()
+        };
+        let c = tempfile::tempdir().map_err(|s| io(Path::new("tmp"), s))?;
+        let err = train_pixel_world_model(&wrong, &data, c.path(), &mut |_| true).unwrap_err();
+        assert!(err.to_string().contains("init_from"), "{err}");
         Ok(())
     }
 

@@ -52,6 +52,14 @@ fn world_model(mut args: TrainWorldModelArgs) -> Result<(), CliError> {
     if super::train_pixel::is_pixel_config(&value) {
         return super::train_pixel::run(&args, &value, &device);
     }
+    if let Some(dir) = &args.init_from {
+        return Err(CliError::Input {
+            path: dir.clone(),
+            reason: "--init-from applies to the pixel backbone only; the latent DiT's stages \
+                     each start from the previous stage's folder"
+                .into(),
+        });
+    }
     let mut spec = parse_spec(&value.to_string()).map_err(|reason| CliError::Input {
         path: args.config.clone(),
         reason: format!("expected a training spec {{\"model\":..,\"stages\":[..]}}: {reason}"),

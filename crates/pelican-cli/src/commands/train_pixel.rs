@@ -77,7 +77,10 @@ pub fn run(
         let task = tasks.iter().position(|t| *t == instruction).unwrap_or(0) as u32;
         sets.push((dir.clone(), set, task));
     }
-    let cfg = parse(value, tasks.len()).map_err(|reason| input(&args.config, reason))?;
+    let mut cfg = parse(value, tasks.len()).map_err(|reason| input(&args.config, reason))?;
+    if let Some(dir) = &args.init_from {
+        cfg.init_from = Some(dir.clone());
+    }
     let frames = sets[0].1.frames;
     let mut data = PixelEpisodes::new(&cfg.model, frames);
     for (dir, set, task) in &sets {
