@@ -25,6 +25,9 @@ pub enum CliError {
     /// A dataset folder is missing or does not follow its format.
     #[error(transparent)]
     Data(#[from] pelican_data::DataError),
+    /// A LeRobot dataset, its mapping or its robot does not fit pelican's data.
+    #[error(transparent)]
+    LeRobot(#[from] pelican_engine::lerobot::LeRobotImportError),
     #[error(transparent)]
     Server(#[from] pelican_server::ServerError),
     /// The run store named by --store cannot be used (unreachable, bad URL, newer schema).

@@ -22,6 +22,8 @@
 //! - [`selection`]: Best-of-N action selection (report Sec. 4.7): rules, anytime budget and
 //!   the content-addressed cache.
 //! - [`model_version`]: checkpoint identities (SHA-256 over files).
+//! - [`lerobot`]: LeRobot datasets as clips through their mapping file (a registry robot or a
+//!   URDF given with the dataset): the import into episodes-v1 folders and a suite's conditions.
 //! - [`suite`]: evaluation suites in TOML ([`suite::ValidSuite`]): policies, episode datasets,
 //!   evaluator settings and CI gates, with errors naming the TOML key and the limit.
 //! - [`run_store`]: durable runs and per-item results behind one interface: SQLite (WAL, the
@@ -36,6 +38,7 @@ pub mod embodiment;
 pub mod error;
 pub mod evaluator;
 pub mod imagination;
+pub mod lerobot;
 pub mod memory;
 pub mod model_version;
 pub mod ranking;

@@ -5,8 +5,9 @@
 //!
 //! This crate sits below `pelican-embodiment`, so it knows the layout only by its slot names
 //! (`left.arm[0]` .. `left.arm[6]`, `left.gripper`, `left.hand[0]` .. `left.hand[5]`, the same
-//! for `right`); the robot (`robot`, a registry name, or `urdf`) is checked against the
-//! registry by the layers that have it. Everything a dataset alone can refute is checked here,
+//! for `right`); the robot (`robot`, a registry name, or `urdf`, a URDF whose joints the
+//! mapping's `actions` name) is resolved by the layer that has the registry and the URDF
+//! parser (`pelican-engine`'s `lerobot::robot`). Everything a dataset alone can refute is checked here,
 //! by [`Mapping::check`], before any episode is read: each error names the mapping field, the
 //! column and the shape expected.
 

@@ -21,7 +21,8 @@ use pelican_models::evaluator::{Checklist, RgbFrame};
 use crate::embodiment::{CameraInput, Embodiments, Layout, TrajectoryInput};
 use crate::error::EngineError;
 use crate::evaluator::{ScoreInput, ValidScoreRollouts};
-use crate::suite::{SuitePolicy, ValidSuite};
+use crate::lerobot;
+use crate::suite::{PolicyDataset, SuitePolicy, ValidSuite};
 use crate::validation::{FieldPath, ValidationError};
 use crate::world_model::{RolloutsInput, ValidGenerateRollouts};
 
@@ -158,9 +159,9 @@ impl RunPlan {
             for j in 0..datasets {
                 let field = FieldPath::root("policies")
                     .index(i)
-                    .field("episodes")
+                    .field(policy.datasets[j].key())
                     .index(j);
-                let loaded = load_dataset(&suite, policy, i, j, &field)?;
+                let loaded = load_dataset(&suite, embodiments, policy, i, j, &field)?;
                 let task = match tasks.get(j) {
                     Some(task) => {
                         if task.name != loaded.manifest.task.name {
@@ -275,13 +276,79 @@ struct LoadedDataset {
 
 fn load_dataset(
     suite: &ValidSuite,
+    embodiments: &Embodiments,
     policy: &SuitePolicy,
     i: usize,
     j: usize,
     field: &FieldPath,
 ) -> Result<LoadedDataset, ValidationError> {
-    let dir = &policy.episodes[j];
-    let manifest = read_manifest(dir).map_err(|e| field.error(e.to_string()))?;
+    let (dir, loaded, selected) = match &policy.datasets[j] {
+        PolicyDataset::Episodes(dir) => {
+            let manifest = read_manifest(dir).map_err(|e| field.error(e.to_string()))?;
+            check_recorded_with(suite, dir, &manifest)?;
+            let selected = match &policy.dataset_policy {
+                Some(name) => Some(name.as_str()),
+                None if manifest.policies.contains(&policy.name) => Some(policy.name.as_str()),
+                None if manifest.policies.len() <= 1 => None,
+                None => {
+                    return Err(FieldPath::root("policies")
+                        .index(i)
+                        .field("dataset_policy")
+                        .error(format!(
+                            "{} holds episodes of the policies {:?} and none is called `{}`: \
+                             set `dataset_policy` to the one to evaluate",
+                            dir.display(),
+                            manifest.policies,
+                            policy.name
+                        )));
+                }
+            };
+            let loaded = load_selected(
+                dir,
+                Selection {
+                    policy: selected,
+                    limit: suite.conditions(),
+                },
+            )
+            .map_err(|e| field.error(e.to_string()))?;
+            (dir, loaded, selected)
+        }
+        // The clips `pelican lerobot import --whole-episodes` would write, read in memory: the
+        // same conditions as a suite on that import (one policy, so no selection).
+        PolicyDataset::LeRobot { dir, mapping, size } => {
+            let loaded = lerobot::suite_episodes(
+                dir,
+                mapping,
+                lerobot::Robots::Loaded(embodiments.registry()),
+                *size,
+                suite.conditions(),
+            )
+            .map_err(|e| field.error(e.to_string()))?;
+            check_recorded_with(suite, dir, &loaded.manifest)?;
+            (dir, loaded, None)
+        }
+    };
+    if loaded.episodes.len() < suite.conditions() {
+        return Err(field.error(format!(
+            "`conditions` is {} but {} holds {} episodes{}",
+            suite.conditions(),
+            dir.display(),
+            loaded.episodes.len(),
+            selected.map_or(String::new(), |p| format!(" of policy `{p}`"))
+        )));
+    }
+    Ok(LoadedDataset {
+        manifest: loaded.manifest,
+        episodes: loaded.episodes,
+    })
+}
+
+/// The suite's `robot` and `camera` are the ones the dataset at `dir` was recorded with.
+fn check_recorded_with(
+    suite: &ValidSuite,
+    dir: &std::path::Path,
+    manifest: &DatasetManifest,
+) -> Result<(), ValidationError> {
     if manifest.robot != suite.robot() {
         return Err(FieldPath::root("robot").error(format!(
             "is `{}`, but {} was recorded with `{}`",
@@ -299,44 +366,7 @@ fn load_dataset(
             manifest.camera
         )));
     }
-    let selected = match &policy.dataset_policy {
-        Some(name) => Some(name.as_str()),
-        None if manifest.policies.contains(&policy.name) => Some(policy.name.as_str()),
-        None if manifest.policies.len() <= 1 => None,
-        None => {
-            return Err(FieldPath::root("policies")
-                .index(i)
-                .field("dataset_policy")
-                .error(format!(
-                    "{} holds episodes of the policies {:?} and none is called `{}`: set \
-                     `dataset_policy` to the one to evaluate",
-                    dir.display(),
-                    manifest.policies,
-                    policy.name
-                )));
-        }
-    };
-    let loaded = load_selected(
-        dir,
-        Selection {
-            policy: selected,
-            limit: suite.conditions(),
-        },
-    )
-    .map_err(|e| field.error(e.to_string()))?;
-    if loaded.episodes.len() < suite.conditions() {
-        return Err(field.error(format!(
-            "`conditions` is {} but {} holds {} episodes{}",
-            suite.conditions(),
-            dir.display(),
-            loaded.episodes.len(),
-            selected.map_or(String::new(), |p| format!(" of policy `{p}`"))
-        )));
-    }
-    Ok(LoadedDataset {
-        manifest: loaded.manifest,
-        episodes: loaded.episodes,
-    })
+    Ok(())
 }
 
 /// Instruction and checklist (manifest, overridden by the suite's `[[tasks]]`), camera and

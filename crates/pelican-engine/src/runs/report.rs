@@ -11,7 +11,7 @@ use pelican_report::{
 
 use crate::runs::pairwise::PairwiseOutcome;
 use crate::runs::summary::{ReferenceSource, RunStatistics, RunSummary};
-use crate::suite::ValidSuite;
+use crate::suite::{PolicyDataset, ValidSuite};
 
 fn interval(i: Option<pelican_stats::Interval>) -> Option<Interval> {
     i.map(|i| Interval::new(i.lower, i.upper))
@@ -329,7 +329,16 @@ pub fn run_report(summary: &RunSummary, suite: Option<&ValidSuite>) -> (Report, 
         );
         let mut datasets = Table::new(["policy", "episodes"]).left(&[1]);
         for p in suite.policies() {
-            let dirs: Vec<String> = p.episodes.iter().map(|d| d.display().to_string()).collect();
+            let dirs: Vec<String> = p
+                .datasets
+                .iter()
+                .map(|d| match d {
+                    PolicyDataset::Episodes(dir) => dir.display().to_string(),
+                    PolicyDataset::LeRobot { dir, mapping, .. } => {
+                        format!("{} (LeRobot, mapping {})", dir.display(), mapping.display())
+                    }
+                })
+                .collect();
             datasets.push_row([p.name.clone(), dirs.join(", ")]);
         }
         setup = setup.table(datasets);

@@ -92,7 +92,7 @@ mod tests {
         std::fs::write(suites.join("rel.toml"), text("d")).unwrap();
 
         let inline = SuiteSource::Inline(text("d")).load(&suites, &root).unwrap();
-        assert_eq!(inline.policies()[0].episodes, vec![root.join("d")]);
+        assert_eq!(inline.policies()[0].dirs(), vec![root.join("d")]);
         let err = SuiteSource::Inline(text(&outside))
             .load(&suites, &root)
             .unwrap_err();
@@ -105,10 +105,10 @@ mod tests {
         let named = SuiteSource::Name("named".into())
             .load(&suites, &root)
             .unwrap();
-        assert_eq!(named.policies()[0].episodes, vec![PathBuf::from(&outside)]);
+        assert_eq!(named.policies()[0].dirs(), vec![PathBuf::from(&outside)]);
         let rel = SuiteSource::File(suites.join("rel.toml"))
             .load(&suites, &root)
             .unwrap();
-        assert_eq!(rel.policies()[0].episodes, vec![suites.join("d")]);
+        assert_eq!(rel.policies()[0].dirs(), vec![suites.join("d")]);
     }
 }

@@ -102,7 +102,7 @@ pub(super) fn check_policies(
 ) -> Result<Vec<SuitePolicy>, ValidationError> {
     let root = FieldPath::root("policies");
     check_count(&root, policies.len(), 1, MAX_POLICIES)?;
-    let datasets = policies[0].episodes.as_slice().len();
+    let mut datasets = None;
     let mut out: Vec<SuitePolicy> = Vec::with_capacity(policies.len());
     for (i, policy) in policies.into_iter().enumerate() {
         let path = root.index(i);
@@ -111,6 +111,7 @@ pub(super) fn check_policies(
             episodes,
             dataset_policy,
             reference_success_rate,
+            lerobot,
         } = policy;
         check_text(&path.field("name"), &name, 1, MAX_NAME_BYTES)?;
         if name.chars().any(char::is_control) {
@@ -123,28 +124,84 @@ pub(super) fn check_policies(
                 .field("name")
                 .error(format!("must be unique, `{name}` appears twice")));
         }
-        let episodes_path = path.field("episodes");
-        let dirs = episodes.as_slice();
-        check_count(&episodes_path, dirs.len(), 1, MAX_DATASETS)?;
-        if dirs.len() != datasets {
-            return Err(episodes_path.error(format!(
-                "every policy needs the same number of dataset folders (one per task): \
-                 policies[0] has {datasets}, this one has {}",
-                dirs.len()
-            )));
-        }
-        let mut resolved = Vec::with_capacity(dirs.len());
-        for (j, dir) in dirs.iter().enumerate() {
-            check_text(&episodes_path.index(j), dir, 1, MAX_PATH_BYTES)?;
-            let p = Path::new(dir);
+        let resolve = |field: &FieldPath, text: &str| -> Result<PathBuf, ValidationError> {
+            check_text(field, text, 1, MAX_PATH_BYTES)?;
+            let p = Path::new(text);
             if rule == PathRule::UnderRoot {
-                check_relative(&episodes_path.index(j), p)?;
+                check_relative(field, p)?;
             }
-            resolved.push(if p.is_absolute() {
+            Ok(if p.is_absolute() {
                 p.to_path_buf()
             } else {
                 base_dir.join(p)
-            });
+            })
+        };
+        let (key, resolved) = match (episodes, lerobot) {
+            (Some(_), Some(_)) => {
+                return Err(path.field("lerobot").error(
+                    "give either `episodes` (episodes-v1 folders) or `lerobot` (LeRobot \
+                     datasets with their mappings), not both",
+                ));
+            }
+            (None, None) => {
+                return Err(path.field("episodes").error(
+                    "is required: give `episodes` (episodes-v1 folders) or `lerobot = { dir = \
+                     \"..\", mapping = \"..\" }` (a LeRobot dataset with its mapping)",
+                ));
+            }
+            (Some(episodes), None) => {
+                let key = path.field("episodes");
+                let dirs = episodes.as_slice();
+                check_count(&key, dirs.len(), 1, MAX_DATASETS)?;
+                let mut resolved = Vec::with_capacity(dirs.len());
+                for (j, dir) in dirs.iter().enumerate() {
+                    resolved.push(PolicyDataset::Episodes(resolve(&key.index(j), dir)?));
+                }
+                (key, resolved)
+            }
+            (None, Some(lerobot)) => {
+                let key = path.field("lerobot");
+                let sources = lerobot.as_slice();
+                check_count(&key, sources.len(), 1, MAX_DATASETS)?;
+                if dataset_policy.is_some() {
+                    return Err(path.field("dataset_policy").error(
+                        "does not apply to `lerobot` datasets (a LeRobot dataset holds one \
+                         policy's episodes): remove it",
+                    ));
+                }
+                let mut resolved = Vec::with_capacity(sources.len());
+                for (j, source) in sources.iter().enumerate() {
+                    let entry = key.index(j);
+                    let size = match source.size {
+                        None => DEFAULT_LEROBOT_SIZE,
+                        Some([w, h]) => {
+                            let (lo, hi) = LEROBOT_SIZE_RANGE;
+                            let ok = |v: u64| (lo..=hi).contains(&v) && v % 2 == 0;
+                            if !(ok(w) && ok(h)) {
+                                return Err(entry.field("size").error(format!(
+                                    "must be [width, height], both even and within [{lo}, \
+                                     {hi}], got [{w}, {h}]"
+                                )));
+                            }
+                            (w as u32, h as u32)
+                        }
+                    };
+                    resolved.push(PolicyDataset::LeRobot {
+                        dir: resolve(&entry.field("dir"), &source.dir)?,
+                        mapping: resolve(&entry.field("mapping"), &source.mapping)?,
+                        size,
+                    });
+                }
+                (key, resolved)
+            }
+        };
+        let expected = *datasets.get_or_insert(resolved.len());
+        if resolved.len() != expected {
+            return Err(key.error(format!(
+                "every policy needs the same number of datasets (one per task): policies[0] \
+                 has {expected}, this one has {}",
+                resolved.len()
+            )));
         }
         if let Some(dp) = &dataset_policy {
             check_text(&path.field("dataset_policy"), dp, 1, MAX_NAME_BYTES)?;
@@ -154,7 +211,7 @@ pub(super) fn check_policies(
             .transpose()?;
         out.push(SuitePolicy {
             name,
-            episodes: resolved,
+            datasets: resolved,
             dataset_policy,
             reference_success_rate,
         });

@@ -1,7 +1,7 @@
 //! The suite file as written: serde types, unchecked. Their field order is the canonical key
 //! order of the suite text (plain values first, then tables, as TOML requires).
 
-use serde::{Deserialize, Serialize};
+use serde::{Deserialize, Deserializer, Serialize};
 
 /// `episodes = "dir"` or `episodes = ["dir", ...]`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -83,15 +83,75 @@ pub(super) struct TaskFile {
     pub(super) failure: Option<Vec<String>>,
 }
 
+/// A policy. Exactly one of `episodes` and `lerobot` is given (checked with the key named);
+/// `lerobot` is a table, so it comes after the plain values.
 #[derive(Debug, Clone, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub(super) struct PolicyFile {
     pub(super) name: String,
-    pub(super) episodes: OneOrMany,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub(super) episodes: Option<OneOrMany>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub(super) dataset_policy: Option<String>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub(super) reference_success_rate: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub(super) lerobot: Option<LeRobotSources>,
+}
+
+/// `lerobot = { dir = "..", mapping = ".." }`: a LeRobot dataset read through its mapping file
+/// (docs/lerobot.md, "Evaluation suites on a LeRobot dataset").
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub(super) struct LeRobotFile {
+    pub(super) dir: String,
+    pub(super) mapping: String,
+    /// `[width, height]` of the frames, the world model's input (default 64x64).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub(super) size: Option<[u64; 2]>,
+}
+
+/// One `lerobot` table or a list of them (one per task), as `episodes` takes one folder or a
+/// list. Read by hand rather than as an untagged enum, so that a wrong key inside the table is
+/// reported by name instead of as "no variant matched".
+#[derive(Debug, Clone, PartialEq, Serialize)]
+#[serde(untagged)]
+pub(super) enum LeRobotSources {
+    One(LeRobotFile),
+    Many(Vec<LeRobotFile>),
+}
+
+impl LeRobotSources {
+    pub(super) fn as_slice(&self) -> &[LeRobotFile] {
+        match self {
+            LeRobotSources::One(one) => std::slice::from_ref(one),
+            LeRobotSources::Many(many) => many,
+        }
+    }
+}
+
+impl<'de> Deserialize<'de> for LeRobotSources {
+    fn deserialize<D: Deserializer<'de>>(deserializer: D) -> Result<Self, D::Error> {
+        use serde::de::Error;
+        let value = toml::Value::deserialize(deserializer)?;
+        let one = |v: toml::Value| {
+            LeRobotFile::deserialize(v).map_err(|e| D::Error::custom(e.to_string().trim_end()))
+        };
+        if let toml::Value::Array(items) = value {
+            items
+                .into_iter()
+                .map(one)
+                .collect::<Result<Vec<_>, _>>()
+                .map(LeRobotSources::Many)
+        } else if value.is_table() {
+            one(value).map(LeRobotSources::One)
+        } else {
+            Err(D::Error::custom(format!(
+                "expected a table {{ dir = \"..\", mapping = \"..\" }} or a list of them, got a {}",
+                value.type_str()
+            )))
+        }
+    }
 }
 
 /// Every key any gate kind may use; which are required or allowed is checked per kind, so an

@@ -5,7 +5,8 @@
 //! absolute path got different errors).
 //!
 //! The rule, in the order it is applied:
-//! 1. Lexically, before any filesystem access: every `episodes` entry must be a relative path
+//! 1. Lexically, before any filesystem access: every `episodes` entry (and a `lerobot` table's
+//!    `dir` and `mapping`) must be a relative path
 //!    with no `..` component (absolute and, on Windows, prefixed paths are refused).
 //! 2. Then on disk: the deepest existing part of `ROOT/entry`, with every symlink in it
 //!    resolved, must still lie inside the canonical root. A symlink under the root that points
@@ -62,16 +63,24 @@ impl ValidSuite {
             return Ok(suite);
         };
         for (i, policy) in suite.policies().iter().enumerate() {
-            for (j, dir) in policy.episodes.iter().enumerate() {
-                let inside = dir
-                    .strip_prefix(root)
-                    .is_ok_and(|relative| stays_inside(root, &canonical_root, relative));
-                if !inside {
-                    return Err(FieldPath::root("policies")
-                        .index(i)
-                        .field("episodes")
-                        .index(j)
-                        .error(OUTSIDE_ROOT));
+            for (j, dataset) in policy.datasets.iter().enumerate() {
+                let entry = FieldPath::root("policies")
+                    .index(i)
+                    .field(dataset.key())
+                    .index(j);
+                let paths = match dataset {
+                    PolicyDataset::Episodes(dir) => vec![(entry, dir)],
+                    PolicyDataset::LeRobot { dir, mapping, .. } => {
+                        vec![(entry.field("dir"), dir), (entry.field("mapping"), mapping)]
+                    }
+                };
+                for (field, path) in paths {
+                    let inside = path
+                        .strip_prefix(root)
+                        .is_ok_and(|relative| stays_inside(root, &canonical_root, relative));
+                    if !inside {
+                        return Err(field.error(OUTSIDE_ROOT));
+                    }
                 }
             }
         }

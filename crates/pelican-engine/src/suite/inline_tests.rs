@@ -61,22 +61,22 @@ fn relative_paths_resolve_under_the_root_present_or_not() {
         ("\"missing/deeper\"", "missing/deeper"),
     ] {
         let suite = ValidSuite::parse_inline(&text_with(episodes), root.path()).unwrap();
-        assert_eq!(suite.policies()[1].episodes, vec![root.path().join(expect)]);
+        assert_eq!(suite.policies()[1].dirs(), vec![root.path().join(expect)]);
         assert_eq!(suite.base_dir(), root.path());
     }
     // A root that does not exist yet holds nothing that could escape.
     let gone = root.path().join("not_created");
     let suite = ValidSuite::parse_inline(&text_with("\"data/b\""), &gone).unwrap();
-    assert_eq!(suite.policies()[1].episodes, vec![gone.join("data/b")]);
+    assert_eq!(suite.policies()[1].dirs(), vec![gone.join("data/b")]);
 }
 
 #[test]
 fn files_and_stored_runs_keep_absolute_paths() {
     let text = text_with("\"/abs/b\"");
     let suite = ValidSuite::parse(&text, Path::new("/suites")).unwrap();
-    assert_eq!(suite.policies()[1].episodes, vec![PathBuf::from("/abs/b")]);
+    assert_eq!(suite.policies()[1].dirs(), vec![PathBuf::from("/abs/b")]);
     assert_eq!(
-        suite.policies()[0].episodes,
+        suite.policies()[0].dirs(),
         vec![PathBuf::from("/suites/ok")]
     );
 }
@@ -106,11 +106,45 @@ fn symlinks_out_of_the_root_get_the_same_message() {
     // A link that stays inside the root is fine, and so is a root reached through a link.
     let suite = ValidSuite::parse_inline(&text_with("\"alias/real\""), root.path()).unwrap();
     assert_eq!(
-        suite.policies()[1].episodes,
+        suite.policies()[1].dirs(),
         vec![root.path().join("alias/real")]
     );
     let linked_root = outside.path().join("root_link");
     symlink(root.path(), &linked_root).unwrap();
     ValidSuite::parse_inline(&text_with("\"inside/real\""), &linked_root).unwrap();
     assert_eq!(refusal(&linked_root, "\"out/secret\""), absolute);
+}
+
+#[test]
+fn lerobot_paths_of_an_inline_suite_stay_under_the_root() {
+    let root = tempfile::tempdir().unwrap();
+    let lerobot = |dir: &str, mapping: &str| {
+        text_with("\"data/b\"").replace(
+            "episodes = \"data/b\"",
+            &format!("lerobot = {{ dir = \"{dir}\", mapping = \"{mapping}\" }}"),
+        )
+    };
+    let ok = ValidSuite::parse_inline(&lerobot("lr/b", "maps/m.toml"), root.path()).unwrap();
+    assert_eq!(
+        ok.policies()[1].datasets,
+        vec![PolicyDataset::LeRobot {
+            dir: root.path().join("lr/b"),
+            mapping: root.path().join("maps/m.toml"),
+            size: DEFAULT_LEROBOT_SIZE,
+        }]
+    );
+    for (text, field) in [
+        (
+            lerobot("/abs/b", "maps/m.toml"),
+            "policies[1].lerobot[0].dir",
+        ),
+        (
+            lerobot("lr/b", "../m.toml"),
+            "policies[1].lerobot[0].mapping",
+        ),
+    ] {
+        let err = ValidSuite::parse_inline(&text, root.path()).unwrap_err();
+        assert_eq!(err.field, field, "{err}");
+        assert_eq!(err.reason, OUTSIDE_ROOT);
+    }
 }

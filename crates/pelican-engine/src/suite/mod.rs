@@ -32,6 +32,11 @@
 //! dataset_policy = "ckpt_1"         # optional: the manifest policy to take episodes of
 //! reference_success_rate = 0.35     # optional; default: the episodes' ground truth
 //!
+//! [[policies]]                      # or a LeRobot dataset instead of `episodes` (one of the two)
+//! name = "ckpt_5"
+//! lerobot = { dir = "data/ckpt_5_lerobot", mapping = "data/franka.toml" }   # or a list
+//! # size = [64, 64]                 # optional in the table: frame width, height (default 64x64)
+//!
 //! [[gates]]
 //! kind = "no_regression"            # candidate not worse than baseline (exact McNemar)
 //! candidate = "ckpt_5"
@@ -50,8 +55,14 @@
 //! min = 0.5
 //! ```
 //!
-//! Relative `episodes` paths resolve against the folder of the suite file, and a file may also
-//! name absolute paths. A suite sent inline to the server (`suite_toml`) may only name paths
+//! A `lerobot` dataset is read through its mapping file (docs/lerobot.md) as `pelican lerobot
+//! import --whole-episodes` would import it: each episode is a condition (its first frame, the
+//! instruction, the recorded trajectory over the whole episode), its success label the default
+//! reference; nothing is written. `dataset_policy` does not apply to it (one policy per
+//! dataset).
+//!
+//! Relative `episodes`, `lerobot.dir` and `lerobot.mapping` paths resolve against the folder of
+//! the suite file, and a file may also name absolute paths. A suite sent inline to the server (`suite_toml`) may only name paths
 //! relative to the server's suite root, without `..`, that stay inside it ([`inline`]). Every
 //! gate may also set `name`.
 //!
@@ -83,7 +94,7 @@ mod valid;
 
 pub use checks::check_identifier;
 pub use inline::OUTSIDE_ROOT;
-pub use types::{Gate, RankMetric, SuiteGate, SuitePolicy, TaskOverride};
+pub use types::{Gate, PolicyDataset, RankMetric, SuiteGate, SuitePolicy, TaskOverride};
 pub use valid::ValidSuite;
 
 /// Largest suite text, in bytes (the API's limit on `suite_toml`).
@@ -96,6 +107,10 @@ pub const MAX_DESCRIPTION_BYTES: usize = 4096;
 pub const MAX_POLICIES: usize = 64;
 /// Most dataset folders (tasks) per policy.
 pub const MAX_DATASETS: usize = 32;
+/// Frame size of a `lerobot` dataset without `size` (the import's `--lerobot-size` default).
+pub const DEFAULT_LEROBOT_SIZE: (u32, u32) = (64, 64);
+/// Smallest and largest side of a `lerobot` frame size (both even).
+pub const LEROBOT_SIZE_RANGE: (u64, u64) = (8, 1024);
 /// Most initial conditions per policy and dataset.
 pub const MAX_CONDITIONS: usize = 10_000;
 /// Most (policy, condition) work items in one run.

@@ -59,10 +59,10 @@ fn parses_defaults_paths_and_gates() {
         }
     );
     assert_eq!(
-        suite.policies()[0].episodes,
+        suite.policies()[0].dirs(),
         vec![PathBuf::from("/suites/data/a")]
     );
-    assert_eq!(suite.policies()[1].episodes, vec![PathBuf::from("/abs/b")]);
+    assert_eq!(suite.policies()[1].dirs(), vec![PathBuf::from("/abs/b")]);
     assert_eq!(suite.gates()[0].name, "no_regression(b vs a)");
     assert_eq!(
         suite.gates()[0].gate,
@@ -161,7 +161,7 @@ fn errors_name_the_key_and_the_limit() {
                 "episodes = [\"/abs/b\", \"/abs/c\"]",
             ),
             "policies[1].episodes",
-            "same number of dataset folders",
+            "same number of datasets",
         ),
     ];
     for (text, field, needle) in cases {
@@ -185,7 +185,7 @@ fn the_example_suites_parse() {
     assert_eq!(demo.policies().len(), 5);
     assert_eq!(demo.total_items(), 150);
     assert_eq!(demo.gates().len(), 4);
-    assert!(demo.policies()[0].episodes[0].ends_with("target/demo-data/eval/ckpt_1"));
+    assert!(demo.policies()[0].dirs()[0].ends_with("target/demo-data/eval/ckpt_1"));
 }
 
 #[test]
@@ -204,4 +204,111 @@ max = 0.1
     let err = parse(text).unwrap_err();
     assert_eq!(err.field, "gates[0].kind");
     assert!(err.reason.contains("at least 2"), "{err}");
+}
+
+#[test]
+fn a_policy_takes_episodes_or_a_lerobot_dataset_and_errors_name_the_key() {
+    let lerobot = with(
+        "episodes = \"/abs/b\"",
+        "lerobot = { dir = \"lr/b\", mapping = \"/maps/franka.toml\" }",
+    );
+    let suite = parse(&lerobot).unwrap();
+    assert_eq!(
+        suite.policies()[1].datasets,
+        vec![PolicyDataset::LeRobot {
+            dir: PathBuf::from("/suites/lr/b"),
+            mapping: PathBuf::from("/maps/franka.toml"),
+            size: DEFAULT_LEROBOT_SIZE,
+        }]
+    );
+    assert_eq!(suite.total_items(), 8);
+    // the canonical text keeps the table and parses to the same suite
+    let again = parse(suite.canonical_text()).unwrap();
+    assert_eq!(again.sha256(), suite.sha256());
+    assert_eq!(again.policies(), suite.policies());
+    let sized = parse(&lerobot.replace(
+        "mapping = \"/maps/franka.toml\" }",
+        "mapping = \"/maps/franka.toml\", size = [96, 64] }",
+    ))
+    .unwrap();
+    let PolicyDataset::LeRobot { size, .. } = &sized.policies()[1].datasets[0] else {
+        panic!("a lerobot dataset");
+    };
+    assert_eq!(*size, (96, 64));
+    assert_ne!(sized.sha256(), suite.sha256());
+    // a list, one per task, like `episodes`
+    let two = with("episodes = \"data/a\"", "episodes = [\"data/a\", \"data/c\"]").replace(
+        "episodes = \"/abs/b\"",
+        "lerobot = [{ dir = \"b1\", mapping = \"m.toml\" }, { dir = \"b2\", mapping = \"m.toml\" }]",
+    );
+    let two = parse(&two).unwrap();
+    assert_eq!(
+        two.policies()[1].dirs(),
+        vec![PathBuf::from("/suites/b1"), PathBuf::from("/suites/b2")]
+    );
+    assert_eq!(two.datasets_per_policy(), 2);
+
+    let cases = [
+        (
+            with(
+                "episodes = \"/abs/b\"",
+                "episodes = \"/abs/b\"\nlerobot = { dir = \"b\", mapping = \"m.toml\" }",
+            ),
+            "policies[1].lerobot",
+            "not both",
+        ),
+        (
+            with("episodes = \"/abs/b\"\n", ""),
+            "policies[1].episodes",
+            "is required",
+        ),
+        (
+            lerobot.replace(
+                "reference_success_rate = 0.5",
+                "reference_success_rate = 0.5\ndataset_policy = \"x\"",
+            ),
+            "policies[1].dataset_policy",
+            "does not apply to `lerobot`",
+        ),
+        (
+            lerobot.replace("dir = \"lr/b\"", "dir = \"\""),
+            "policies[1].lerobot[0].dir",
+            "must not be empty",
+        ),
+        (
+            lerobot.replace("mapping = \"/maps/franka.toml\"", "mapping = \"\""),
+            "policies[1].lerobot[0].mapping",
+            "must not be empty",
+        ),
+        (
+            lerobot.replace(
+                "mapping = \"/maps/franka.toml\" }",
+                "mapping = \"/maps/franka.toml\", size = [65, 64] }",
+            ),
+            "policies[1].lerobot[0].size",
+            "both even and within [8, 1024], got [65, 64]",
+        ),
+        (
+            lerobot.replace(
+                "lerobot = { dir = \"lr/b\", mapping = \"/maps/franka.toml\" }",
+                "lerobot = [{ dir = \"b1\", mapping = \"m\" }, { dir = \"b2\", mapping = \"m\" }]",
+            ),
+            "policies[1].lerobot",
+            "policies[0] has 1, this one has 2",
+        ),
+    ];
+    for (text, field, needle) in cases {
+        let err = parse(&text).unwrap_err();
+        assert_eq!(err.field, field, "{err}");
+        assert!(err.reason.contains(needle), "{err}");
+    }
+    // a wrong key inside the table is named, not "no variant matched"
+    let err = parse(&lerobot.replace("dir = \"lr/b\"", "folder = \"lr/b\"")).unwrap_err();
+    assert!(err.reason.contains("unknown field `folder`"), "{err}");
+    let err = parse(&lerobot.replace(
+        "lerobot = { dir = \"lr/b\", mapping = \"/maps/franka.toml\" }",
+        "lerobot = \"lr/b\"",
+    ))
+    .unwrap_err();
+    assert!(err.reason.contains("expected a table"), "{err}");
 }

@@ -13,16 +13,58 @@ pub struct TaskOverride {
     pub failure: Option<Vec<String>>,
 }
 
+/// Where a policy's episodes of one task come from.
+#[derive(Debug, Clone, PartialEq)]
+pub enum PolicyDataset {
+    /// An episodes-v1 folder (`episodes`).
+    Episodes(PathBuf),
+    /// A LeRobot dataset and its mapping file (`lerobot`), read as
+    /// `pelican lerobot import --whole-episodes` would import it.
+    LeRobot {
+        dir: PathBuf,
+        mapping: PathBuf,
+        /// Frame size (width, height).
+        size: (u32, u32),
+    },
+}
+
+impl PolicyDataset {
+    /// The suite key the dataset was given under (`episodes` or `lerobot`).
+    pub fn key(&self) -> &'static str {
+        match self {
+            PolicyDataset::Episodes(_) => "episodes",
+            PolicyDataset::LeRobot { .. } => "lerobot",
+        }
+    }
+
+    /// The dataset folder.
+    pub fn dir(&self) -> &std::path::Path {
+        match self {
+            PolicyDataset::Episodes(dir) | PolicyDataset::LeRobot { dir, .. } => dir,
+        }
+    }
+}
+
 /// One policy of a suite.
 #[derive(Debug, Clone, PartialEq)]
 pub struct SuitePolicy {
     pub name: String,
-    /// Dataset folders, resolved against the suite folder; dataset j holds task j.
-    pub episodes: Vec<PathBuf>,
+    /// Datasets, resolved against the suite folder; dataset j holds task j.
+    pub datasets: Vec<PolicyDataset>,
     /// The manifest policy name whose episodes to take; `None`: the policy's own name when the
     /// manifest lists it, else every episode.
     pub dataset_policy: Option<String>,
     pub reference_success_rate: Option<f64>,
+}
+
+impl SuitePolicy {
+    /// The dataset folders, in task order, whatever their kind.
+    pub fn dirs(&self) -> Vec<PathBuf> {
+        self.datasets
+            .iter()
+            .map(|d| d.dir().to_path_buf())
+            .collect()
+    }
 }
 
 /// Ranking metric of a [`Gate::MinRankAgreement`].

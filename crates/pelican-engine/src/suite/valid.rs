@@ -119,9 +119,9 @@ impl ValidSuite {
     pub fn gates(&self) -> &[SuiteGate] {
         &self.gates
     }
-    /// Dataset folders per policy (the same for every policy).
+    /// Datasets per policy (the same for every policy).
     pub fn datasets_per_policy(&self) -> usize {
-        self.policies[0].episodes.len()
+        self.policies[0].datasets.len()
     }
     /// Conditions per policy over all its datasets.
     pub fn conditions_per_policy(&self) -> usize {
@@ -208,7 +208,7 @@ pub(super) fn check_suite(
     let tie_margin = check_pairwise(pairwise)?;
     let tasks = check_tasks(tasks)?;
     let policies = check_policies(policies, base_dir, rule)?;
-    let per_policy = conditions * policies[0].episodes.len();
+    let per_policy = conditions * policies[0].datasets.len();
     let items = per_policy.saturating_mul(policies.len());
     if items > MAX_ITEMS {
         return Err(FieldPath::root("conditions").error(format!(
