@@ -245,7 +245,11 @@ fn edited_urdf_mapping(
 }
 
 fn err(out: &Output) -> String {
-    assert!(!out.status.success(), "expected a refusal");
+    assert!(
+        !out.status.success(),
+        "expected a refusal: {}",
+        String::from_utf8_lossy(&out.stdout)
+    );
     String::from_utf8_lossy(&out.stderr).into_owned()
 }
 
@@ -314,17 +318,10 @@ fn a_urdf_mapping_maps_the_dataset_through_the_file() {
         ),
         (
             "gap.toml",
-            Box::new(|t: String| {
-                t.replace(
-                    "\"left.arm[2]\", \"left.arm[3]\"",
-                    "\"left.arm[3]\", \"left.arm[2]\"",
-                )
-                .replace("\"left.arm[6]\"", "\"left.hand[0]\"")
-            }),
+            Box::new(|t: String| t.replace("\"left.arm[5]\"", "\"left.hand[0]\"")),
             vec![
                 "actions.slots",
-                "`left.hand[0]`",
-                "`left.arm[6]`",
+                "`left.arm[6]` is mapped but `left.arm[5]` is not",
                 "from the first on",
             ],
         ),
