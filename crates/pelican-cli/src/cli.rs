@@ -256,7 +256,8 @@ pub enum LerobotCommand {
     /// A LeRobot dataset as an episodes-v1 folder through its mapping file: clips of 17
     /// frames for training, or with --whole-episodes one clip per episode spread over the
     /// whole episode, for an evaluation suite's `episodes` (first frame, instruction, the
-    /// recorded trajectory, and the dataset's success label as the reference). Seeds are the
+    /// recorded trajectory, and the dataset's success label as the reference; a suite's
+    /// `lerobot = { dir, mapping }` reads the same without the import). Seeds are the
     /// episodes' recorded `seed` field where there is one, else a hash of each clip's first
     /// frame and action, so policies share conditions only where their data does.
     Import(LerobotImportArgs),
@@ -267,7 +268,8 @@ pub struct LerobotImportArgs {
     /// The LeRobot dataset folder (meta/info.json, data/, videos/).
     #[arg(long, value_name = "DIR")]
     pub lerobot: PathBuf,
-    /// Its mapping TOML.
+    /// Its mapping TOML: a registry `robot` or a `urdf` given with the dataset, columns,
+    /// joint order, units, unified slots, camera, instruction and success source.
     #[arg(long, value_name = "FILE")]
     pub mapping: PathBuf,
     /// Output episodes-v1 folder (must not hold a dataset yet).
@@ -296,8 +298,9 @@ pub struct LeRobotInputArgs {
     /// and reused by a rerun.
     #[arg(long = "lerobot", value_name = "DIR", requires = "mapping")]
     pub lerobot: Vec<PathBuf>,
-    /// The mapping TOML of each --lerobot dataset (one for all, or one each, in order):
-    /// columns, joint order, units, unified slots, camera, instruction and success source.
+    /// The mapping TOML of each --lerobot dataset (one for all, or one each, in order): a
+    /// registry `robot` or a `urdf` given with the dataset, columns, joint order, units,
+    /// unified slots, camera, instruction and success source.
     #[arg(long, value_name = "FILE")]
     pub mapping: Vec<PathBuf>,
     /// Frame size of imported LeRobot clips, WIDTHxHEIGHT (the model's input).
