@@ -654,6 +654,9 @@ fn strip_timings(value: &mut serde_json::Value) {
             map.values_mut().for_each(strip_timings);
         }
         serde_json::Value::Array(items) => items.iter_mut().for_each(strip_timings),
-        _ => {}
+        serde_json::Value::Null
+        | serde_json::Value::Bool(_)
+        | serde_json::Value::Number(_)
+        | serde_json::Value::String(_) => {}
     }
 }

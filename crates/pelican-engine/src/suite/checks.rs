@@ -176,7 +176,7 @@ pub(super) fn check_policies(
                         None => DEFAULT_LEROBOT_SIZE,
                         Some([w, h]) => {
                             let (lo, hi) = LEROBOT_SIZE_RANGE;
-                            let ok = |v: u64| (lo..=hi).contains(&v) && v % 2 == 0;
+                            let ok = |v: u64| (lo..=hi).contains(&v) && v.is_multiple_of(2);
                             if !(ok(w) && ok(h)) {
                                 return Err(entry.field("size").error(format!(
                                     "must be [width, height], both even and within [{lo}, \
