@@ -25,25 +25,34 @@ cargo build --release -p pelican-cli
 
 # 2. The embedded default world model: the pixel-space convolutional backbone (one-step
 #    regression weighted on changing pixels, noise on the conditioning frame; see
-#    docs/ARCHITECTURE.md). One thread and a malloc that keeps its pages measured fastest on
-#    2 cores (glibc otherwise returns and re-faults the large activation buffers every step).
-RAYON_NUM_THREADS=1 MALLOC_MMAP_THRESHOLD_=4000000000 MALLOC_TRIM_THRESHOLD_=4000000000 \
-  MALLOC_TOP_PAD_=200000000 \
+#    docs/ARCHITECTURE.md). One thread measured fastest on 2 cores; the binary keeps glibc
+#    from returning and re-faulting the large activation buffers every step itself
+#    (crates/pelican-cli/src/allocator.rs).
+RAYON_NUM_THREADS=1 \
   $BIN train world-model --config $OUT/world_model_pixel_train.json \
     --episodes "$DATA/train_pixel" --out "$DATA/world_model_pixel" \
     2>&1 | tee "$LOGS/world_model_pixel.log"
 #    Then 5,000 more steps in the same folder (a warm restart: peak 1e-3, cosine to 5 % at step
 #    10,000); the trainer resumes a folder with a larger step count, each step's randomness
 #    coming from the seed and the step number.
-RAYON_NUM_THREADS=1 MALLOC_MMAP_THRESHOLD_=4000000000 MALLOC_TRIM_THRESHOLD_=4000000000 \
-  MALLOC_TOP_PAD_=200000000 \
+RAYON_NUM_THREADS=1 \
   $BIN train world-model --config $OUT/world_model_pixel_continue.json \
     --episodes "$DATA/train_pixel" --out "$DATA/world_model_pixel" \
     2>&1 | tee "$LOGS/world_model_pixel_continue.log"
+#    Then a fine-tuning stage of 5,000 steps from those weights (its own schedule: peak 1e-3,
+#    cosine to 5 %; fresh optimiser moments; another seed, so other batches), into its own
+#    folder: on pelican demo it raised the evaluator's AUROC on world-model video on every
+#    seed (models/demo/README.md).
+RAYON_NUM_THREADS=1 \
+  $BIN train world-model --config $OUT/world_model_pixel_more.json \
+    --episodes "$DATA/train_pixel" --init-from "$DATA/world_model_pixel" \
+    --out "$DATA/world_model_pixel_more" \
+    2>&1 | tee "$LOGS/world_model_pixel_more.log"
 mkdir -p $OUT/world_model
-cp "$DATA"/world_model_pixel/{config.json,model.safetensors,tasks.json} $OUT/world_model/
+cp "$DATA"/world_model_pixel_more/{config.json,model.safetensors,tasks.json} $OUT/world_model/
 chmod 644 $OUT/world_model/*
 cp "$DATA/world_model_pixel/loss_log.jsonl" "$LOGS/world_model_pixel.loss.jsonl"
+cp "$DATA/world_model_pixel_more/loss_log.jsonl" "$LOGS/world_model_pixel_more.loss.jsonl"
 
 # 2b. The report's latent DiT, kept beside it for the side-by-side measurement: patch
 #     tokenizer fitted on the episodes, then bidirectional flow matching, causal teacher
