@@ -351,9 +351,14 @@ def env_for(threads):
     # loaded 2-core machine spent 90 % of their samples spinning in libgomp's barrier while
     # their peer was descheduled (a 2-thread torch pass took 10x its 1-thread time); passive
     # waiting makes them sleep as rayon's idle workers do.
+    # The MALLOC_* values are the ones the `pelican` binary sets for itself at start-up
+    # (crates/pelican-cli/src/allocator.rs), so the Rust side runs as pelican does; torch keeps
+    # its own caching allocator either way.
     env = dict(os.environ)
     env.update(RAYON_NUM_THREADS=str(threads), OMP_NUM_THREADS=str(threads), BENCH_THREADS=str(threads),
-               BENCH_DTYPES="f32", OMP_WAIT_POLICY="PASSIVE")
+               BENCH_DTYPES="f32", OMP_WAIT_POLICY="PASSIVE",
+               MALLOC_TRIM_THRESHOLD_=str(1 << 30), MALLOC_TOP_PAD_=str(256 << 20),
+               MALLOC_MMAP_THRESHOLD_=str(32 << 20))
     return env
 
 
