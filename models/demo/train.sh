@@ -39,20 +39,27 @@ RAYON_NUM_THREADS=1 \
   $BIN train world-model --config $OUT/world_model_pixel_continue.json \
     --episodes "$DATA/train_pixel" --out "$DATA/world_model_pixel" \
     2>&1 | tee "$LOGS/world_model_pixel_continue.log"
-#    Then a fine-tuning stage of 5,000 steps from those weights (its own schedule: peak 1e-3,
-#    cosine to 5 %; fresh optimiser moments; another seed, so other batches), into its own
-#    folder: on pelican demo it raised the evaluator's AUROC on world-model video on every
-#    seed (models/demo/README.md).
+#    Then two fine-tuning stages of 5,000 steps, each from the previous weights (its own
+#    schedule: peak 1e-3, cosine to 5 %; fresh optimiser moments; a new seed, so new batches),
+#    each into its own folder: on pelican demo each raised the evaluator's AUROC on
+#    world-model video (models/demo/README.md).
 RAYON_NUM_THREADS=1 \
   $BIN train world-model --config $OUT/world_model_pixel_more.json \
     --episodes "$DATA/train_pixel" --init-from "$DATA/world_model_pixel" \
     --out "$DATA/world_model_pixel_more" \
     2>&1 | tee "$LOGS/world_model_pixel_more.log"
+RAYON_NUM_THREADS=1 \
+  $BIN train world-model --config $OUT/world_model_pixel_more2.json \
+    --episodes "$DATA/train_pixel" --init-from "$DATA/world_model_pixel_more" \
+    --out "$DATA/world_model_pixel_more2" \
+    2>&1 | tee "$LOGS/world_model_pixel_more2.log"
 mkdir -p $OUT/world_model
-cp "$DATA"/world_model_pixel_more/{config.json,model.safetensors,tasks.json} $OUT/world_model/
+cp "$DATA"/world_model_pixel_more2/{config.json,model.safetensors,tasks.json} $OUT/world_model/
 chmod 644 $OUT/world_model/*
 cp "$DATA/world_model_pixel/loss_log.jsonl" "$LOGS/world_model_pixel.loss.jsonl"
-cp "$DATA/world_model_pixel_more/loss_log.jsonl" "$LOGS/world_model_pixel_more.loss.jsonl"
+for stage in more more2; do
+  cp "$DATA/world_model_pixel_$stage/loss_log.jsonl" "$LOGS/world_model_pixel_$stage.loss.jsonl"
+done
 
 # 2b. The report's latent DiT, kept beside it for the side-by-side measurement: patch
 #     tokenizer fitted on the episodes, then bidirectional flow matching, causal teacher
