@@ -53,11 +53,19 @@ RAYON_NUM_THREADS=1 \
     --episodes "$DATA/train_pixel" --init-from "$DATA/world_model_pixel_more" \
     --out "$DATA/world_model_pixel_more2" \
     2>&1 | tee "$LOGS/world_model_pixel_more2.log"
+#    Last, 2,500 steps of two-step unrolls from those weights (each sample fed its own first
+#    prediction, gradients through both steps; seed 4): against the drift that compounds over
+#    a rollout, the cube fading during a carry.
+RAYON_NUM_THREADS=1 \
+  $BIN train world-model --config $OUT/world_model_pixel_unroll.json \
+    --episodes "$DATA/train_pixel" --init-from "$DATA/world_model_pixel_more2" \
+    --out "$DATA/world_model_pixel_unroll" \
+    2>&1 | tee "$LOGS/world_model_pixel_unroll.log"
 mkdir -p $OUT/world_model
-cp "$DATA"/world_model_pixel_more2/{config.json,model.safetensors,tasks.json} $OUT/world_model/
+cp "$DATA"/world_model_pixel_unroll/{config.json,model.safetensors,tasks.json} $OUT/world_model/
 chmod 644 $OUT/world_model/*
 cp "$DATA/world_model_pixel/loss_log.jsonl" "$LOGS/world_model_pixel.loss.jsonl"
-for stage in more more2; do
+for stage in more more2 unroll; do
   cp "$DATA/world_model_pixel_$stage/loss_log.jsonl" "$LOGS/world_model_pixel_$stage.loss.jsonl"
 done
 
