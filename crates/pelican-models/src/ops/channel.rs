@@ -9,9 +9,9 @@
 //! gradient one pass over the rows. Values equal the composite's (the same f32 operations in
 //! the same order); the tests hold both against it.
 
-use candle_core::{CpuStorage, CustomOp2, CustomOp3, DType, Layout, Result, Shape, Tensor};
+use candle_core::{CpuStorage, CustomOp2, CustomOp3, Layout, Result, Shape, Tensor};
 
-use super::fused::contiguous_f32;
+use super::fused::{contiguous_f32, fused_ok, last_dim};
 
 /// `x + b` with `b` of the last dimension's size.
 #[derive(Debug, Clone, Copy)]
@@ -36,10 +36,6 @@ struct FilmScale;
 /// respect to `gamma` and `beta`.
 #[derive(Debug, Clone, Copy)]
 struct FilmParamGrad;
-
-fn last_dim(layout: &Layout) -> usize {
-    layout.shape().dims().last().copied().unwrap_or(1).max(1)
-}
 
 impl CustomOp2 for BiasAdd {
     fn name(&self) -> &'static str {
@@ -240,10 +236,6 @@ impl CustomOp2 for FilmParamGrad {
     }
 }
 
-fn fused_ok(x: &Tensor) -> bool {
-    x.dtype() == DType::F32 && x.device().is_cpu()
-}
-
 /// `x + b` over the last dimension (`b` of that size). f32 on CPU runs the fused kernel; other
 /// dtypes and devices the broadcast composite.
 pub fn bias_add(x: &Tensor, b: &Tensor) -> Result<Tensor> {
@@ -273,7 +265,7 @@ pub fn film(h: &Tensor, gamma: &Tensor, beta: &Tensor) -> Result<Tensor> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use candle_core::{Device, Var};
+    use candle_core::{DType, Device, Var};
 
     fn values(n: usize, seed: u32) -> Vec<f32> {
         (0..n)

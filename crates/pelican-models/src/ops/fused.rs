@@ -136,7 +136,8 @@ fn contiguous_pair<'a>(
     Ok((a, b))
 }
 
-fn last_dim(layout: &Layout) -> usize {
+/// The size of the last dimension (at least 1): the row length of the row kernels.
+pub(crate) fn last_dim(layout: &Layout) -> usize {
     layout.shape().dims().last().copied().unwrap_or(1).max(1)
 }
 
@@ -291,7 +292,8 @@ impl CustomOp2 for LayerNormNoAffineGrad {
     }
 }
 
-fn fused_ok(x: &Tensor) -> bool {
+/// Whether the CPU f32 kernels apply (other dtypes and devices take the composite ops).
+pub(crate) fn fused_ok(x: &Tensor) -> bool {
     x.dtype() == DType::F32 && x.device().is_cpu()
 }
 

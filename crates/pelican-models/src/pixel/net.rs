@@ -87,12 +87,10 @@ impl ResBlock {
     }
 
     fn forward(&self, x: &Tensor, emb: &Tensor) -> Result<Tensor> {
-        let b = x.dim(0)?;
         let h = self
             .conv1
             .forward(&gelu(&layer_norm_no_affine(x, LN_EPS)?)?)?;
         let modulation = self.film.forward(emb)?;
-        debug_assert_eq!(modulation.dims(), &[b, 2 * self.c_out]);
         let gamma = modulation.narrow(D::Minus1, 0, self.c_out)?;
         let beta = modulation.narrow(D::Minus1, self.c_out, self.c_out)?;
         let h = film(&layer_norm_no_affine(&h, LN_EPS)?, &gamma, &beta)?;
