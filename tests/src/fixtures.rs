@@ -15,6 +15,9 @@ use pelican_models::tokenizer::PatchTokenizer;
 use pelican_models::tokenizer::patch::PatchTokenizerConfig;
 use pelican_models::world_model::{DitConfig, Params, WorldModel};
 use pelican_proto::v1;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use rand_distr::{Distribution, Normal};
 
 /// Frame size of the tiny checkpoint's clips.
 pub const SIZE: u32 = 64;
@@ -76,26 +79,17 @@ pub fn write_tiny_world_model_for(dir: &Path, tasks: &[&str]) {
     let model = WorldModel::new(&cfg, &Params::new(3, &Device::Cpu)).expect("tiny model");
     // Random values everywhere, so zero-initialised pathways (FiLM, context, AdaLN) act on
     // the output as after training.
-    {
-        let data = model.params().varmap().data().lock().expect("varmap");
-        for var in data.values() {
-            let noise = Tensor::randn(0f32, 0.05, var.dims(), &Device::Cpu).expect("noise");
-            var.set(&(var.as_tensor() + noise).expect("add"))
-                .expect("set");
-        }
-    }
+    perturb_weights(model.params().varmap(), 0.05, 3);
     pelican_train::world_model::save_model(dir, &model).expect("save the model");
     let table = serde_json::to_string(tasks).expect("task table");
     std::fs::write(dir.join(TASKS_FILE), table).expect("tasks.json");
-    let videos: Vec<Tensor> = (0..3)
-        .map(|_| {
-            Tensor::rand(
-                -1f32,
-                1f32,
-                (1, 3, ROWS, SIZE as usize, SIZE as usize),
-                &Device::Cpu,
-            )
-            .expect("video")
+    let videos: Vec<Tensor> = (0..3u64)
+        .map(|i| {
+            let dims = [1, 3, ROWS, SIZE as usize, SIZE as usize];
+            let mut rng = ChaCha8Rng::seed_from_u64(100 + i);
+            let n = dims.iter().product();
+            let values: Vec<f32> = (0..n).map(|_| rng.random_range(-1f32..1f32)).collect();
+            Tensor::from_vec(values, &dims[..], &Device::Cpu).expect("video")
         })
         .collect();
     let tokenizer = PatchTokenizer::fit(
@@ -151,6 +145,27 @@ pub fn panda_trajectory(m: usize, rows: usize) -> v1::ActionTrajectory {
     }
 }
 
+/// Adds Gaussian noise of standard deviation `std` to every variable of `varmap`, drawn from a
+/// generator seeded by `seed` and the variable's name, so a fixture is the same on every run
+/// (candle's own CPU `randn` is not seedable, and a map's iteration order is not fixed).
+fn perturb_weights(varmap: &candle_nn::VarMap, std: f32, seed: u64) {
+    let data = varmap.data().lock().expect("varmap");
+    let mut names: Vec<&String> = data.keys().collect();
+    names.sort();
+    for (i, name) in names.into_iter().enumerate() {
+        let var = &data[name];
+        let mut rng =
+            ChaCha8Rng::seed_from_u64(seed.wrapping_mul(1_000_003).wrapping_add(i as u64));
+        let normal = Normal::new(0f32, std).expect("a positive deviation");
+        let values: Vec<f32> = (0..var.elem_count())
+            .map(|_| normal.sample(&mut rng))
+            .collect();
+        let noise = Tensor::from_vec(values, var.dims(), &Device::Cpu).expect("noise");
+        var.set(&(var.as_tensor() + noise).expect("add"))
+            .expect("set");
+    }
+}
+
 pub fn initial_frame(size: u32) -> v1::Image {
     v1::Image {
         data: Some(v1::image::Data::Raw(v1::RawImage {
@@ -170,14 +185,7 @@ pub fn write_tiny_pixel_world_model(dir: &Path) {
     let (varmap, _net) =
         pelican_train::pixel::init_network(&cfg, 5, &Device::Cpu).expect("tiny pixel model");
     // Random values everywhere, so the zero-initialised head and FiLM act as after training.
-    {
-        let data = varmap.data().lock().expect("varmap");
-        for var in data.values() {
-            let noise = Tensor::randn(0f32, 0.1, var.dims(), &Device::Cpu).expect("noise");
-            var.set(&(var.as_tensor() + noise).expect("add"))
-                .expect("set");
-        }
-    }
+    perturb_weights(&varmap, 0.1, 5);
     pelican_train::pixel::save_checkpoint(dir, &cfg, &varmap).expect("save the pixel model");
     let table = serde_json::to_string(&TASKS).expect("task table");
     std::fs::write(dir.join(TASKS_FILE), table).expect("tasks.json");

@@ -126,7 +126,9 @@ async fn generate_rollouts_streams_every_candidate() {
         "another seed, other frames"
     );
 
-    // PNG frames decode to the raw ones.
+    // PNG frames decode to the raw ones of the same request. (A candidate's frames are not
+    // compared across batches of other sizes: the batched GEMMs may round differently.)
+    let raw = generate(&mut client, request(&emb, 1, 7)).await.unwrap();
     let mut png = request(&emb, 1, 7);
     png.frame_format = v1::ImageFormat::Png as i32;
     let mut stream = client.generate_rollouts(png).await.unwrap().into_inner();
@@ -136,7 +138,7 @@ async fn generate_rollouts_streams_every_candidate() {
         panic!("expected PNG frames");
     };
     let decoded = image::load_from_memory(bytes).unwrap().to_rgb8();
-    assert_eq!(decoded.into_raw(), a[0].1[ROWS - 1].rgb8);
+    assert_eq!(decoded.into_raw(), raw[0].1[ROWS - 1].rgb8);
 
     let mut bad = request(&emb, 2, 0);
     bad.candidates[1] = panda_trajectory(1, ROWS + 4);
