@@ -18,6 +18,8 @@
 //! - [`policy`]: scripted IK policies, [`PolicyParams`], [`checkpoints`],
 //!   [`CandidateSampler`] and [`oracle`].
 //! - [`episode`]: [`execute`] (any chunk from any state) and [`run_episode`] ([`Episode`]).
+//! - [`targeted`]: pick-and-place in two chunks aimed at a grasp and a place point (what a
+//!   learned closed-loop policy commands).
 //! - [`dataset`]: [`generate`], episodes rolled out and written through `pelican-data`.
 //!
 //! Typical use (what `pelican demo` does to act as the robot for a chosen chunk):
@@ -34,6 +36,7 @@ pub mod render;
 pub mod scene;
 pub mod split;
 pub mod state;
+pub mod targeted;
 pub mod tasks;
 
 pub use dataset::{DatasetWriter, EpisodeDataset, GenerateOptions, Manifest, generate};

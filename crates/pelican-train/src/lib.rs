@@ -13,9 +13,12 @@
 //! - `seeded_init`: seeded initialisation of candle variables (same seed, same weights).
 //! - `grpo`: the clipped GRPO objective over candle tensors (report Sec. 4.8); returns and
 //!   advantages are `pelican_stats::reward`.
+//! - `plan_policy`: a small stochastic policy acting on frames (grasp and place points) and its
+//!   supervised, GRPO and Iter-SFT updates (policy improvement, report Sec. 4.8).
 
 pub mod evaluator;
 pub mod grpo;
 pub mod pixel;
+pub mod plan_policy;
 pub mod seeded_init;
 pub mod world_model;
