@@ -50,6 +50,11 @@ pub enum Command {
     /// --server), act as a policy runner against the built-in reference world, and write the
     /// policy-evaluation, action-selection and test-time-scaling tables to --out.
     Demo(DemoArgs),
+    /// Policy improvement in imagination (report Sec. 4.8): a small frame-reading policy,
+    /// cloned from a weak demo checkpoint, improved inside the world model by Iter-SFT and by
+    /// GRPO on three rewards (terminal estimate, dense evaluator reward, the simulator's true
+    /// outcome), each judged by the simulator on held-out seeds; writes reports/improve.
+    Improve(ImproveArgs),
     /// World-model rollouts of a simulator episode folder's own actions, written as an episode
     /// folder of generated videos with the simulator's labels (the evaluator's LoRA data).
     Imagine(ImagineArgs),
@@ -208,6 +213,62 @@ pub struct DemoArgs {
     pub seed: u64,
     /// Device and precision of the in-process server's model backends (with --server, the
     /// server's own `--device` / `--dtype` apply).
+    #[command(flatten)]
+    pub backend: BackendArgs,
+}
+
+#[derive(Debug, clap::Args)]
+pub struct ImproveArgs {
+    /// Demo models folder: its world model and evaluator (default: models/demo).
+    #[arg(long)]
+    pub models: Option<PathBuf>,
+    /// Output folder of report.md, report.json, the learning curves and the policies.
+    #[arg(long, default_value = "reports/improve")]
+    pub out: PathBuf,
+    /// The demo checkpoint the initial policy clones (the weak starting point).
+    #[arg(long, default_value = "ckpt_1")]
+    pub weak: String,
+    /// Episodes of the weak checkpoint (train split) the initial policy is cloned from.
+    #[arg(long, default_value_t = 2000)]
+    pub demonstrations: usize,
+    /// Gradient steps of behaviour cloning.
+    #[arg(long, default_value_t = 1500)]
+    pub clone_steps: usize,
+    /// Start from this saved policy (e.g. an earlier run's policies/initial) instead of
+    /// cloning one.
+    #[arg(long)]
+    pub initial: Option<PathBuf>,
+    /// Improvement iterations per method.
+    #[arg(long, default_value_t = 12)]
+    pub iterations: usize,
+    /// Start states per iteration (GRPO groups), each from its own train-split seed.
+    #[arg(long, default_value_t = 8)]
+    pub groups: usize,
+    /// Rollouts per start state (the group size K).
+    #[arg(long, default_value_t = 8)]
+    pub group_size: usize,
+    /// Gradient steps per iteration over the iteration's rollouts.
+    #[arg(long, default_value_t = 4)]
+    pub epochs: usize,
+    /// Learning rate of the improvement updates.
+    #[arg(long, default_value_t = 1e-3)]
+    pub lr: f64,
+    /// Let the improvement updates move the convolutional trunk too (default: only the heads
+    /// and the exploration spread learn; the trunk keeps what cloning taught).
+    #[arg(long)]
+    pub train_trunk: bool,
+    /// Validation-split episodes measured after each iteration (the learning curves).
+    #[arg(long, default_value_t = 100)]
+    pub curve_episodes: usize,
+    /// Held-out test-split episodes of the final comparison.
+    #[arg(long, default_value_t = 500)]
+    pub test_episodes: usize,
+    /// Methods to run (default: all): iter_sft, grpo_terminal, grpo_dense, grpo_oracle.
+    #[arg(long, value_delimiter = ',')]
+    pub methods: Vec<String>,
+    /// Seed of the run: start states, exploration noise, initial weights, bootstrap.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
     #[command(flatten)]
     pub backend: BackendArgs,
 }

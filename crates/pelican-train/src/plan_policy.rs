@@ -37,6 +37,9 @@ pub const CONFIG_FILE: &str = "policy.json";
 /// Smallest `log sigma` an update may leave (1 mm): below it a Gaussian's log-density blows up
 /// and GRPO's ratios with it.
 pub const MIN_LOG_STD: f32 = -6.9;
+/// Initial log inverse temperature of the keypoint softmax: sharp enough at the start that
+/// each channel's attention follows its strongest response instead of averaging the frame.
+const INITIAL_LOG_GAIN: f32 = 2.5;
 
 /// Errors of the policy and its updates.
 #[derive(Debug, thiserror::Error)]
@@ -116,6 +119,8 @@ pub struct PlanPolicy {
     convs: [Conv2d; 3],
     heads: [(Linear, Linear); 2],
     log_std: Var,
+    /// Log of the keypoint softmax's inverse temperature (learned).
+    gain: Var,
     device: Device,
 }
 
@@ -166,17 +171,22 @@ impl PlanPolicy {
         };
         let heads = [head("grasp")?, head("place")?];
         let log_std = Var::from_tensor(&Tensor::full(-3f32, (2, 2), device)?)?;
-        varmap
-            .data()
-            .lock()
-            .map_err(|_| invalid("policy", "variable map lock poisoned"))?
-            .insert("log_std".into(), log_std.clone());
+        let gain = Var::from_tensor(&Tensor::full(INITIAL_LOG_GAIN, 1, device)?)?;
+        {
+            let mut data = varmap
+                .data()
+                .lock()
+                .map_err(|_| invalid("policy", "variable map lock poisoned"))?;
+            data.insert("log_std".into(), log_std.clone());
+            data.insert("keypoint_log_gain".into(), gain.clone());
+        }
         Ok(Self {
             cfg,
             varmap,
             convs,
             heads,
             log_std,
+            gain,
             device: device.clone(),
         })
     }
@@ -225,7 +235,7 @@ impl PlanPolicy {
         Ok(
             Tensor::from_vec(data, (frames.len(), s, s, 3), &self.device)?
                 .to_dtype(DType::F32)?
-                .affine(1.0 / 255.0, 0.0)?
+                .affine(1.0 / 127.5, -1.0)?
                 .permute((0, 3, 1, 2))?
                 .contiguous()?,
         )
@@ -241,7 +251,12 @@ impl PlanPolicy {
             }
         }
         let (b, c, h, w) = x.dims4()?;
-        let attention = candle_nn::ops::softmax_last_dim(&x.reshape((b, c, h * w))?)?;
+        let logits = x
+            .reshape((b, c, h * w))?
+            .broadcast_mul(&self.gain.as_tensor().exp()?)?;
+        // The composed softmax: candle's fused `softmax_last_dim` has no backward pass, and the
+        // trunk learns through this one.
+        let attention = candle_nn::ops::softmax(&logits, D::Minus1)?;
         let (xs, ys) = grid(h, w, &self.device)?;
         let kx = attention.broadcast_mul(&xs)?.sum(D::Minus1)?;
         let ky = attention.broadcast_mul(&ys)?.sum(D::Minus1)?;
@@ -369,6 +384,11 @@ impl PlanPolicy {
     }
 }
 
+/// Whether a variable belongs to the convolutional trunk (convolutions and keypoint gain).
+fn is_trunk(name: &str) -> bool {
+    name.starts_with("conv") || name == "keypoint_log_gain"
+}
+
 /// He initialisation for a ReLU layer of `fan_in` inputs.
 fn he_normal(fan_in: f64) -> Init {
     Init::Randn {
@@ -471,13 +491,17 @@ pub fn fit_supervised(
             lr: cfg.lr,
             weight_decay: 0.0,
             warmup_steps: 0,
-            max_grad_norm: 1.0,
+            max_grad_norm: 0.0,
             ..AdamWConfig::default()
         },
     )?;
     let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed);
     let mut curve = Vec::new();
     for step in 0..cfg.steps {
+        // Cosine decay to zero: the labels are a noisy policy's, and a decaying step lets the
+        // means settle on their average instead of chasing the last batches.
+        let progress = step as f64 / cfg.steps as f64;
+        opt.set_lr(cfg.lr * 0.5 * (1.0 + (std::f64::consts::PI * progress).cos()));
         let mut loss = Tensor::zeros((), DType::F32, policy.device())?;
         for phase in Phase::ALL {
             let ex = &examples[phase.index()];
@@ -560,6 +584,10 @@ pub struct UpdateConfig {
     pub epochs: usize,
     pub eps_low: f64,
     pub eps_high: f64,
+    /// Whether the updates also move the convolutional trunk (its keypoints); when false only
+    /// the two heads and `log sigma` learn, so a few noisy rollouts cannot undo the
+    /// perception that cloning taught.
+    pub train_trunk: bool,
 }
 
 /// The learner: a policy and its optimiser state across iterations.
@@ -584,8 +612,13 @@ impl PolicyLearner {
         if cfg.epochs == 0 || !(cfg.lr.is_finite() && cfg.lr > 0.0) {
             return Err(invalid("update", "epochs above 0 and a positive lr needed"));
         }
+        let vars = policy
+            .vars()
+            .into_iter()
+            .filter(|(name, _)| cfg.train_trunk || !is_trunk(name))
+            .collect();
         let opt = AdamW::new(
-            policy.vars(),
+            vars,
             AdamWConfig {
                 lr: cfg.lr,
                 weight_decay: 0.0,
@@ -844,10 +877,11 @@ mod tests {
         let mut learner = PolicyLearner::new(
             p,
             UpdateConfig {
-                lr: 1e-2,
+                lr: 1e-3,
                 epochs: 3,
                 eps_low: 0.2,
                 eps_high: 0.28,
+                train_trunk: false,
             },
         )
         .unwrap();
@@ -926,5 +960,51 @@ mod tests {
         assert_eq!(p.stds().unwrap(), q.stds().unwrap());
         let e = p.frames(&[&f[..10]]).unwrap_err();
         assert!(e.to_string().contains("frames"), "{e}");
+    }
+}
+
+#[cfg(test)]
+mod gradient_tests {
+    use super::*;
+
+    /// Every variable a phase uses gets a gradient through the keypoint softmax, the trunk
+    /// included; the other phase's head gets none.
+    #[test]
+    fn every_layer_of_a_phase_gets_gradients() {
+        let p = PlanPolicy::new(
+            PlanPolicyConfig {
+                frame_size: 16,
+                channels: [4, 4, 4],
+                hidden: 8,
+                ..PlanPolicyConfig::default()
+            },
+            7,
+            &Device::Cpu,
+        )
+        .unwrap();
+        let f: Vec<u8> = (0..16 * 16 * 3).map(|i| (i * 7 % 255) as u8).collect();
+        let x = p.frames(&[&f]).unwrap();
+        let actions = actions_tensor([[0.3, -0.1]].into_iter(), &Device::Cpu).unwrap();
+        let loss = p
+            .log_prob(&x, Phase::Grasp, &actions)
+            .unwrap()
+            .sum_all()
+            .unwrap();
+        let grads = loss.backward().unwrap();
+        for (name, var) in p.vars() {
+            let g = grads.get(var.as_tensor()).map(|g| {
+                g.abs()
+                    .unwrap()
+                    .sum_all()
+                    .unwrap()
+                    .to_scalar::<f32>()
+                    .unwrap()
+            });
+            if name.starts_with("place") {
+                assert!(g.is_none(), "{name}");
+            } else {
+                assert!(g.is_some_and(|g| g > 0.0), "{name}: {g:?}");
+            }
+        }
     }
 }

@@ -8,6 +8,7 @@ mod embodiment;
 mod eval;
 mod evaluator;
 mod imagine;
+mod improve;
 mod lerobot_import;
 mod rank;
 mod report;
@@ -34,6 +35,7 @@ pub fn run(cli: Cli) -> Result<(), CliError> {
         Command::Lerobot(command) => lerobot_import::run(command),
         Command::Demo(args) => demo::run(args),
         Command::Imagine(args) => imagine::run(args),
+        Command::Improve(args) => improve::run(args),
         Command::Fk(args) => embodiment::fk(args),
         Command::Project(args) => embodiment::project(args),
         Command::Render(args) => embodiment::render(args),
