@@ -179,7 +179,12 @@ pub fn initial_frame(size: u32) -> v1::Image {
 /// Writes a random tiny pixel-space world model (`pelican_models::pixel`, 64x64 frames run at
 /// 16x16) trained (so to speak) on [`TASKS`], with the layout `WorldModelHandle::load` reads.
 pub fn write_tiny_pixel_world_model(dir: &Path) {
-    let mut cfg = pelican_models::pixel::PixelConfig::test_tiny(TASKS.len());
+    write_tiny_pixel_world_model_for(dir, &TASKS);
+}
+
+/// [`write_tiny_pixel_world_model`] with its own task table.
+pub fn write_tiny_pixel_world_model_for(dir: &Path, tasks: &[&str]) {
+    let mut cfg = pelican_models::pixel::PixelConfig::test_tiny(tasks.len());
     cfg.frame_size = SIZE as usize;
     cfg.work_size = 16;
     let (varmap, _net) =
@@ -187,7 +192,7 @@ pub fn write_tiny_pixel_world_model(dir: &Path) {
     // Random values everywhere, so the zero-initialised head and FiLM act as after training.
     perturb_weights(&varmap, 0.1, 5);
     pelican_train::pixel::save_checkpoint(dir, &cfg, &varmap).expect("save the pixel model");
-    let table = serde_json::to_string(&TASKS).expect("task table");
+    let table = serde_json::to_string(tasks).expect("task table");
     std::fs::write(dir.join(TASKS_FILE), table).expect("tasks.json");
 }
 /// Writes an episode dataset (episodes-v1) of policy `name` for the tiny checkpoints: `n`

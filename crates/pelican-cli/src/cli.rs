@@ -239,7 +239,7 @@ pub struct ImproveArgs {
     #[arg(long)]
     pub initial: Option<PathBuf>,
     /// Improvement iterations per method.
-    #[arg(long, default_value_t = 12)]
+    #[arg(long, default_value_t = 30)]
     pub iterations: usize,
     /// Start states per iteration (GRPO groups), each from its own train-split seed.
     #[arg(long, default_value_t = 8)]

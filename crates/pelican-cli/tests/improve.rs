@@ -1,12 +1,14 @@
-//! `pelican improve` end to end at a tiny size: a models folder made of the tiny random world
-//! model and the tiny evaluator fixture, the reference world's pick-and-place task, every
+//! `pelican improve` end to end at a tiny size: a models folder made of the tiny random
+//! pixel-space world model and the tiny evaluator fixture, the reference world's pick-and-place task, every
 //! method run. Random models decide nothing; the test checks that the command measures what it
 //! says (budgets, counts, pairing, determinism) and refuses bad flags by name.
 
 use std::path::Path;
 use std::process::{Command, Output};
 
-use pelican_tests::fixtures::{tiny_evaluator_dir, write_tiny_heads, write_tiny_world_model_for};
+use pelican_tests::fixtures::{
+    tiny_evaluator_dir, write_tiny_heads, write_tiny_pixel_world_model_for,
+};
 
 const INSTRUCTION: &str = "put the red cube on the plate";
 
@@ -20,7 +22,8 @@ fn copy_dir(from: &Path, to: &Path) {
 
 fn models() -> tempfile::TempDir {
     let models = tempfile::tempdir().unwrap();
-    write_tiny_world_model_for(&models.path().join("world_model"), &[INSTRUCTION]);
+    // Imagination sessions run on the pixel-space backbone (the embedded default's).
+    write_tiny_pixel_world_model_for(&models.path().join("world_model"), &[INSTRUCTION]);
     let evaluator = models.path().join("evaluator");
     copy_dir(&tiny_evaluator_dir().join("model"), &evaluator);
     write_tiny_heads(&evaluator);

@@ -324,7 +324,11 @@ pub fn run(args: ImproveArgs) -> Result<(), CliError> {
             .as_ref()
             .map(|f| [f.mse[0].sqrt() * 1e3, f.mse[1].sqrt() * 1e3]),
         wall_seconds: wall.elapsed().as_secs_f64(),
-        command: std::env::args().collect::<Vec<_>>().join(" "),
+        // The program as a reader would type it, whatever path ran it.
+        command: std::iter::once("pelican".to_string())
+            .chain(std::env::args().skip(1))
+            .collect::<Vec<_>>()
+            .join(" "),
     };
     report::write(&args.out, &rows, &settings, &model_versions)
 }
