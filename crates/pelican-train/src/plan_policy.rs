@@ -86,6 +86,9 @@ impl Phase {
     }
 }
 
+/// One (x, y) pair per phase (grasp, place).
+pub type PerPhase = [[f32; 2]; 2];
+
 /// Sizes and output scaling of a [`PlanPolicy`].
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct PlanPolicyConfig {
@@ -96,8 +99,8 @@ pub struct PlanPolicyConfig {
     /// Width of each phase head's hidden layer.
     pub hidden: usize,
     /// Output affine map into metres, per phase: `centre + scale * out`.
-    pub centre: [[f32; 2]; 2],
-    pub scale: [[f32; 2]; 2],
+    pub centre: PerPhase,
+    pub scale: PerPhase,
 }
 
 impl Default for PlanPolicyConfig {
@@ -453,7 +456,7 @@ pub struct SupervisedFit {
 
 /// The output affine map that puts a fresh head's outputs on the data: per phase, the mean and
 /// spread of the supervised actions.
-pub fn output_map(examples: &[PhaseExamples; 2]) -> Result<([[f32; 2]; 2], [[f32; 2]; 2])> {
+pub fn output_map(examples: &[PhaseExamples; 2]) -> Result<(PerPhase, PerPhase)> {
     let mut centre = [[0f32; 2]; 2];
     let mut scale = [[1f32; 2]; 2];
     for (p, ex) in examples.iter().enumerate() {
@@ -892,9 +895,9 @@ mod tests {
             learner.batch(&samples, Phase::Place).unwrap(),
         ]);
         let lp = lp.unwrap().to_vec2::<f32>().unwrap();
-        for h in 0..2 {
-            assert!(f64::from(lp[0][h]) > good.decisions[h].old_log_prob);
-            assert!(f64::from(lp[1][h]) < bad.decisions[h].old_log_prob);
+        for (h, (g, b)) in good.decisions.iter().zip(&bad.decisions).enumerate() {
+            assert!(f64::from(lp[0][h]) > g.old_log_prob);
+            assert!(f64::from(lp[1][h]) < b.old_log_prob);
         }
     }
 

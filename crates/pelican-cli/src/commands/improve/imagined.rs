@@ -26,6 +26,16 @@ pub struct ImaginedRollout {
     pub rows: Vec<Vec<f64>>,
 }
 
+/// One group's request: `k` rollouts from `start`, the `i`-th session seeded `seed + i`;
+/// `score_both` scores the prefix after the grasp chunk too (the dense reward needs it; the
+/// whole video is always scored).
+pub struct GroupRequest<'a> {
+    pub start: &'a Start,
+    pub k: usize,
+    pub seed: u64,
+    pub score_both: bool,
+}
+
 pub struct Imaginer {
     pub sessions: Sessions,
     pub instruction: String,
@@ -35,19 +45,20 @@ pub struct Imaginer {
 }
 
 impl Imaginer {
-    /// `k` rollouts from `start`, the `i`-th session seeded `seed + i`. `score_both` scores
-    /// the prefix after the grasp chunk too (the dense reward needs it); the whole video is
-    /// always scored.
+    /// The rollouts of one group ([`GroupRequest`]), exploration noise from `rng`.
     pub async fn group(
         &self,
         world: &ImproveWorld,
         policy: &PlanPolicy,
-        start: &Start,
-        k: usize,
-        seed: u64,
-        score_both: bool,
+        request: GroupRequest<'_>,
         rng: &mut ChaCha8Rng,
     ) -> Result<Vec<ImaginedRollout>, CliError> {
+        let GroupRequest {
+            start,
+            k,
+            seed,
+            score_both,
+        } = request;
         let dof = start.state.joints.len();
         let mut sessions = Vec::with_capacity(k);
         for i in 0..k {

@@ -24,7 +24,7 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
 
-use super::imagined::{ImaginedRollout, Imaginer};
+use super::imagined::{GroupRequest, ImaginedRollout, Imaginer};
 use super::world::{ImproveWorld, Start, policy_error};
 use crate::error::CliError;
 
@@ -197,13 +197,16 @@ pub fn improve(
             let rollout_seed = ctx.seed ^ (index << 8) ^ (method.stream() << 56);
             let mut rng = ChaCha8Rng::seed_from_u64(rollout_seed);
             let (decisions, scores, truth, judged_success) = if method.imagined() {
+                let request = GroupRequest {
+                    start: &start,
+                    k: budget.group_size,
+                    seed: rollout_seed,
+                    score_both: method == Method::GrpoDense,
+                };
                 let group = ctx.runtime.block_on(ctx.imaginer.group(
                     ctx.world,
                     &learner.policy,
-                    &start,
-                    budget.group_size,
-                    rollout_seed,
-                    method == Method::GrpoDense,
+                    request,
                     &mut rng,
                 ))?;
                 let truth = true_outcomes(ctx, &start, &group)?;
@@ -256,7 +259,7 @@ pub fn improve(
                         }
                     }
                 }
-                _ => {
+                Method::GrpoTerminal | Method::GrpoDense | Method::GrpoOracle => {
                     if assessment.resample.is_some() {
                         left_out += 1;
                         continue;
@@ -276,7 +279,9 @@ pub fn improve(
         if !samples.is_empty() {
             match method {
                 Method::IterSft => learner.sft_step(&samples),
-                _ => learner.grpo_step(&samples),
+                Method::GrpoTerminal | Method::GrpoDense | Method::GrpoOracle => {
+                    learner.grpo_step(&samples)
+                }
             }
             .map_err(policy_error)?;
         }
@@ -334,7 +339,7 @@ fn rollout_scores(method: Method, r: &ImaginedRollout) -> Result<RolloutScores, 
             success: last.score.q,
         },
         // The terminal term alone: R = a_J q.
-        _ => RolloutScores {
+        Method::IterSft | Method::GrpoTerminal | Method::GrpoOracle => RolloutScores {
             progress: vec![0.0],
             validity: vec![last.score.a],
             success: last.score.q,

@@ -98,7 +98,7 @@ pub fn run(args: ImproveArgs) -> Result<(), CliError> {
         &wm_dir,
         &WorldModelQueueConfig {
             capacity: 2 * args.group_size.max(8),
-            backend: backend.clone(),
+            backend,
             ..WorldModelQueueConfig::default()
         },
     )?;
@@ -353,13 +353,20 @@ fn showcase(
     })?;
     let mut strips = Vec::new();
     for (i, start) in starts.iter().take(SHOWN).enumerate() {
-        let mut rng = ChaCha8Rng::seed_from_u64(ctx.seed ^ TEST_STREAM ^ (i as u64) << 32);
+        let mut rng = ChaCha8Rng::seed_from_u64(ctx.seed ^ TEST_STREAM ^ ((i as u64) << 32));
         let rollout = ctx
             .runtime
-            .block_on(
-                ctx.imaginer
-                    .group(ctx.world, policy, start, 1, start.seed, false, &mut rng),
-            )?
+            .block_on(ctx.imaginer.group(
+                ctx.world,
+                policy,
+                imagined::GroupRequest {
+                    start,
+                    k: 1,
+                    seed: start.seed,
+                    score_both: false,
+                },
+                &mut rng,
+            ))?
             .into_iter()
             .next()
             .ok_or_else(|| CliError::Model("an empty imagined group".into()))?;
