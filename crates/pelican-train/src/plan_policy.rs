@@ -648,6 +648,17 @@ impl PolicyLearner {
         ))
     }
 
+    /// Both phases' frames and actions of `samples`; at least one sample.
+    fn inputs(&self, samples: &[TrajectorySample]) -> Result<[(Tensor, Tensor); 2]> {
+        if samples.is_empty() {
+            return Err(invalid("samples", "an update needs at least one rollout"));
+        }
+        Ok([
+            self.batch(samples, Phase::Grasp)?,
+            self.batch(samples, Phase::Place)?,
+        ])
+    }
+
     /// `[K, 2]` log-probabilities of the samples' actions under the current policy.
     fn log_probs(&self, inputs: &[(Tensor, Tensor); 2]) -> Result<Tensor> {
         let cols = Phase::ALL
@@ -669,16 +680,7 @@ impl PolicyLearner {
     /// `epochs` steps of gradient ascent on the clipped GRPO objective (report Sec. 4.8) over
     /// `samples`, every chunk of a trajectory sharing its advantage.
     pub fn grpo_step(&mut self, samples: &[TrajectorySample]) -> Result<UpdateStats> {
-        if samples.is_empty() {
-            return Err(invalid(
-                "samples",
-                "a GRPO update needs at least one rollout",
-            ));
-        }
-        let inputs = [
-            self.batch(samples, Phase::Grasp)?,
-            self.batch(samples, Phase::Place)?,
-        ];
+        let inputs = self.inputs(samples)?;
         let k = samples.len();
         let old: Vec<f32> = samples
             .iter()
@@ -720,16 +722,7 @@ impl PolicyLearner {
     /// `epochs` steps of maximum likelihood on `samples` (Iter-SFT on the rollouts a filter
     /// kept; advantages are ignored).
     pub fn sft_step(&mut self, samples: &[TrajectorySample]) -> Result<UpdateStats> {
-        if samples.is_empty() {
-            return Err(invalid(
-                "samples",
-                "an SFT update needs at least one rollout",
-            ));
-        }
-        let inputs = [
-            self.batch(samples, Phase::Grasp)?,
-            self.batch(samples, Phase::Place)?,
-        ];
+        let inputs = self.inputs(samples)?;
         let mut before = f64::NAN;
         for epoch in 0..self.cfg.epochs {
             let ll = self.log_probs(&inputs)?.sum(1)?.mean_all()?;
@@ -890,10 +883,7 @@ mod tests {
         .unwrap();
         let stats = learner.grpo_step(&samples).unwrap();
         assert!(stats.after > stats.before, "{stats:?}");
-        let lp = learner.log_probs(&[
-            learner.batch(&samples, Phase::Grasp).unwrap(),
-            learner.batch(&samples, Phase::Place).unwrap(),
-        ]);
+        let lp = learner.log_probs(&learner.inputs(&samples).unwrap());
         let lp = lp.unwrap().to_vec2::<f32>().unwrap();
         for (h, (g, b)) in good.decisions.iter().zip(&bad.decisions).enumerate() {
             assert!(f64::from(lp[0][h]) > g.old_log_prob);

@@ -13,7 +13,7 @@ use pelican_models::evaluator::Checklist;
 use pelican_train::plan_policy::{Decision, Phase, PlanPolicy};
 use rand_chacha::ChaCha8Rng;
 
-use super::world::{ImproveWorld, Start, decide};
+use super::world::{ImproveWorld, Start, decide, decisions};
 use crate::error::CliError;
 
 /// One imagined rollout: the two decisions, the evaluator's scores of each scored prefix
@@ -145,18 +145,10 @@ impl Imaginer {
             let mut rows = grasp_rows[i].clone();
             rows.extend(place_rows[i].iter().cloned());
             out.push(ImaginedRollout {
-                decisions: [
-                    Decision {
-                        frame: start.frame.as_raw().clone(),
-                        action: grasps[i],
-                        old_log_prob: grasp_lp[i],
-                    },
-                    Decision {
-                        frame: mids[i].as_raw().clone(),
-                        action: places[i],
-                        old_log_prob: place_lp[i],
-                    },
-                ],
+                decisions: decisions(
+                    (&start.frame, grasps[i], grasp_lp[i]),
+                    (&mids[i], places[i], place_lp[i]),
+                ),
                 scores,
                 frames: session.frames().to_vec(),
                 rows,

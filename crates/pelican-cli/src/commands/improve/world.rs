@@ -182,24 +182,28 @@ impl ImproveWorld {
             let outcome = execute(&self.task, &s.state, &chunk).map_err(sim)?.outcome;
             let cube = self.target_cube(&s.state);
             out.push(SimEpisode {
-                decisions: [
-                    Decision {
-                        frame: s.frame.as_raw().clone(),
-                        action: grasps[i],
-                        old_log_prob: grasp_lp[i],
-                    },
-                    Decision {
-                        frame: mids[i].as_raw().clone(),
-                        action: places[i],
-                        old_log_prob: place_lp[i],
-                    },
-                ],
+                decisions: decisions(
+                    (&s.frame, grasps[i], grasp_lp[i]),
+                    (&mids[i], places[i], place_lp[i]),
+                ),
                 success: outcome.success,
                 grasp_miss: (grasps[i][0] - cube[0]).hypot(grasps[i][1] - cube[1]),
             });
         }
         Ok(out)
     }
+}
+
+/// An episode's two decisions from (frame seen, action, its log-probability) each.
+pub fn decisions(
+    grasp: (&RgbImage, [f64; 2], f64),
+    place: (&RgbImage, [f64; 2], f64),
+) -> [Decision; 2] {
+    [grasp, place].map(|(frame, action, old_log_prob)| Decision {
+        frame: frame.as_raw().clone(),
+        action,
+        old_log_prob,
+    })
 }
 
 /// The policy's decisions on `frames` with their log-probabilities (0 for the means).
