@@ -1,7 +1,8 @@
 //! End-to-end: `Imagination.Session` (docs/ARCHITECTURE.md, "Imagination sessions") on the
 //! tiny random pixel-space world model and the tiny evaluator: frames per chunk, equality with
 //! one GenerateRollouts of the concatenated chunks, scores and the dense reward when asked,
-//! every limit, the DiT's UNIMPLEMENTED, and a disconnecting client freeing its session.
+//! every limit, the latent DiT's sessions from its KV cache (equal to one rollout, chunks of
+//! whole latent frames), and a disconnecting client freeing its session.
 
 use std::time::{Duration, Instant};
 
@@ -469,7 +470,7 @@ async fn a_client_that_disconnects_frees_its_session_at_once() {
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn the_dit_answers_unimplemented() {
+async fn the_dit_continues_from_its_kv_cache_and_equals_one_rollout() {
     let checkpoint = tempfile::tempdir().unwrap();
     write_tiny_world_model(checkpoint.path());
     let emb = Embodiments::load(&bundled_robots_dir()).unwrap();
@@ -478,11 +479,53 @@ async fn the_dit_answers_unimplemented() {
     let handle = WorldModelHandle::load(checkpoint.path(), &WorldModelQueueConfig::default())
         .expect("load the tiny DiT checkpoint");
     let server = start(handle, None, &emb, config).await;
+
+    // Two chunks of 4 new rows each (one latent frame each): rows 0-4 and 4-8.
     let mut client = Client::start(&server).await;
-    let status = client.open(open_message(&emb)).await.unwrap_err();
-    assert_eq!(status.code(), Code::Unimplemented, "{status:?}");
-    assert!(status.message().contains("KV cache"), "{status:?}");
-    assert!(status.message().contains("pixel_unet"), "{status:?}");
+    client.open(open_message(&emb)).await.unwrap();
+    let first = client.chunk(rows(0, 5), false).await.unwrap();
+    let second = client.chunk(rows(4, 9), false).await.unwrap();
+    assert_eq!(
+        (first.frames.len(), first.first_frame_index),
+        (4, 1),
+        "a chunk returns its new frames"
+    );
+    assert_eq!((second.frames.len(), second.first_frame_index), (4, 5));
+    // A chunk whose new rows do not fill whole latent frames is refused by name.
+    let status = client.chunk(rows(8, 11), false).await.unwrap_err();
+    assert_eq!(status.code(), Code::InvalidArgument, "{status:?}");
+    assert!(
+        status.message().contains("chunk.actions.values"),
+        "{status:?}"
+    );
+    assert!(status.message().contains("multiple of 4"), "{status:?}");
+    drop(client);
     wait_open_count(&open, 0).await;
+    let session_frames: Vec<Vec<u8>> = first.frames.iter().chain(&second.frames).map(raw).collect();
+
+    // One GenerateRollouts of the concatenated rows gives the same frames.
+    let mut rollouts = RolloutsClient::new(server.channel().await);
+    let mut stream = rollouts
+        .generate_rollouts(v1::GenerateRolloutsRequest {
+            initial_frame: Some(initial_frame(SIZE)),
+            instruction: TASKS[0].into(),
+            robot: "franka_panda".into(),
+            camera: Some(small_camera(&emb)),
+            candidates: vec![rows(0, 9)],
+            seed: 3,
+            frame_format: v1::ImageFormat::RawRgb8 as i32,
+            sampling_steps: 0,
+        })
+        .await
+        .unwrap()
+        .into_inner();
+    let candidate = stream.next().await.unwrap().unwrap();
+    let rollout: Vec<Vec<u8>> = candidate.frames.iter().map(raw).collect();
+    assert_eq!(rollout.len(), 9);
+    assert_eq!(
+        rollout[1..],
+        session_frames[..],
+        "a DiT session equals one rollout"
+    );
     server.shutdown().await.unwrap();
 }

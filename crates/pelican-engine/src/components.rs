@@ -30,9 +30,8 @@ impl Component {
             Component::Selection => "Best-of-N selection engine",
             Component::EvaluationRuns => "evaluation-run engine and run store",
             Component::ImaginationSessions => {
-                "an imagination session on this world-model backbone (the latent DiT's causal \
-                 KV cache is not yet kept between chunks; sessions run on the pixel-space \
-                 backbone `pixel_unet`, the embedded default)"
+                "an imagination session on this world-model backbone (sessions run on the \
+                 pixel-space backbone `pixel_unet`, the embedded default, and on the latent DiT)"
             }
         }
     }

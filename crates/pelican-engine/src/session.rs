@@ -504,6 +504,17 @@ impl Session {
             rows[0] = last.clone();
         }
         let new_frames = rows.len() - 1;
+        // A latent backbone predicts `temporal_factor` frames per latent frame (the pixel
+        // model 1): checked here so that a refused chunk leaves the session usable.
+        let factor = self.world_model.limits().temporal_factor.max(1);
+        if !new_frames.is_multiple_of(factor) {
+            return Err(values
+                .error(format!(
+                    "this world model predicts {factor} frames per latent frame, so a chunk \
+                     needs a multiple of {factor} rows after row 0; got {new_frames}"
+                ))
+                .into());
+        }
         if self.frames.len() + new_frames > self.limits.max_frames {
             return Err(values
                 .error(format!(

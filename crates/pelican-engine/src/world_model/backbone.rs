@@ -62,6 +62,8 @@ pub struct RolloutJob {
 pub enum SessionState {
     /// The pixel model's last predicted frame at its work resolution.
     Pixel(pelican_models::pixel::PixelState),
+    /// The latent DiT's causal KV cache, noise stream and rows so far (`super::dit`).
+    Dit(Box<super::dit::DitSession>),
 }
 
 /// One chunk of a session, as a backbone runs it.

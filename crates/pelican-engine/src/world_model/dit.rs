@@ -25,14 +25,16 @@ use candle_core::{Device, Tensor};
 use image::RgbImage;
 use pelican_embodiment::{ActionRows, Clamp, Robot, UNIFIED_DIM, render_action_video};
 use pelican_models::tokenizer::{VideoTokenizer, load_tokenizer};
+use pelican_models::world_model::causal::ChunkSolver;
 use pelican_models::world_model::flow::DEFAULT_SHIFT;
 use pelican_models::world_model::rollout::{
-    CandidateActions, RolloutMode, RolloutOptions, RolloutRequest, rollout,
+    CandidateActions, CausalSession, RolloutMode, RolloutOptions, RolloutRequest, rollout,
 };
 use pelican_models::world_model::{TextInput, TextSource, WorldModel, WorldModelError};
 
 use super::backbone::{
-    FinishedCandidate, RolloutJob, RolloutTimings, WorldModelBackbone, unavailable,
+    ChunkFrames, FinishedCandidate, RolloutJob, RolloutTimings, SessionChunkJob, SessionState,
+    WorldModelBackbone, unavailable,
 };
 use super::frames::{frames_to_tensor, internal, rollout_error, tensor_to_frames};
 use super::limits::{MemoryModel, ModelLimits};
@@ -42,6 +44,7 @@ use crate::components::Component;
 use crate::embodiment::ValidTrajectory;
 use crate::error::EngineError;
 use crate::model_version::ModelVersion;
+use crate::validation::FieldPath;
 
 /// The DiT, its tokenizer and what they accept.
 pub struct DitBackbone {
@@ -51,6 +54,16 @@ pub struct DitBackbone {
     max_batch: usize,
     limits: ModelLimits,
     versions: Vec<ModelVersion>,
+}
+
+/// What a DiT session keeps between chunks: the encoded first frame, the causal rollout (its
+/// KV cache and noise stream; created on the first chunk, which brings the seed) and every
+/// row so far (URDF order), from which each chunk's action conditions are rebuilt.
+#[derive(Debug)]
+pub struct DitSession {
+    first_latent: Tensor,
+    rollout: Option<CausalSession>,
+    rows: Vec<Vec<f64>>,
 }
 
 fn read_tasks(dir: &Path, num_tasks: usize) -> Result<Vec<String>, EngineError> {
@@ -153,9 +166,13 @@ impl DitBackbone {
 
     /// URDF-order rows -> unified values `[T + 1, 28]`.
     fn pack(&self, robot: &Robot, trajectory: &ValidTrajectory) -> Result<Tensor, EngineError> {
+        self.pack_rows(robot, trajectory.rows())
+    }
+
+    fn pack_rows(&self, robot: &Robot, rows: &[Vec<f64>]) -> Result<Tensor, EngineError> {
         let rows = robot
             .mapping()
-            .pack(robot.model(), trajectory.rows(), Clamp::Reject)
+            .pack(robot.model(), rows, Clamp::Reject)
             .map_err(|e| EngineError::Internal(format!("packing validated rows: {e}")))?;
         let flat: Vec<f32> = rows.iter().flatten().map(|&v| v as f32).collect();
         Tensor::from_vec(flat, (rows.len(), UNIFIED_DIM), &self.device).map_err(internal)
@@ -281,5 +298,133 @@ impl WorldModelBackbone for DitBackbone {
             (Ok(_), None) => Ok(()),
             (Err(e), None) => Err(rollout_error(e)),
         }
+    }
+
+    fn open_session(&self, first_frame: &RgbImage) -> Result<SessionState, EngineError> {
+        let first_latent = self
+            .encode(std::slice::from_ref(first_frame))?
+            .squeeze(0)
+            .map_err(internal)?;
+        Ok(SessionState::Dit(Box::new(DitSession {
+            first_latent,
+            rollout: None,
+            rows: Vec::new(),
+        })))
+    }
+
+    /// A chunk of the causal student: the rows so far and the chunk's are rendered, packed
+    /// and encoded as one action sequence (the tokenizer is causal in time, so earlier frames'
+    /// action latents do not change), the rollout is extended by the chunk's latent frames
+    /// from its KV cache, and the new latent frames are decoded. The student predicts
+    /// `temporal_factor` frames per latent frame, so a chunk brings a multiple of it.
+    fn continue_session(
+        &self,
+        state: &mut SessionState,
+        job: &SessionChunkJob,
+    ) -> Result<ChunkFrames, EngineError> {
+        let queued = job.submitted.elapsed();
+        let SessionState::Dit(session) = state else {
+            return Err(EngineError::Internal(
+                "a session opened on another backbone reached the DiT".into(),
+            ));
+        };
+        let factor = self.tokenizer.temporal_factor();
+        let new_rows = job.rows.len().saturating_sub(1);
+        if new_rows == 0 || !new_rows.is_multiple_of(factor) {
+            return Err(FieldPath::root("chunk")
+                .field("actions")
+                .field("values")
+                .error(format!(
+                    "the latent DiT predicts {factor} frames per latent frame, so a chunk needs \
+                     a multiple of {factor} rows after row 0; got {new_rows}"
+                ))
+                .into());
+        }
+        let mut rows = session.rows.clone();
+        if rows.is_empty() {
+            rows.push(job.rows[0].clone());
+        }
+        rows.extend(job.rows[1..].iter().cloned());
+
+        let started = Instant::now();
+        let video = render_action_video(
+            &job.robot,
+            &job.camera,
+            ActionRows::Native(&rows),
+            Clamp::Reject,
+        )
+        .map_err(|e| EngineError::Internal(format!("rendering validated rows: {e}")))?;
+        let render = started.elapsed();
+        let started = Instant::now();
+        let cfg = self.model.config();
+        let actions = pelican_models::world_model::ActionConditions {
+            values: match &cfg.action {
+                Some(_) => Some(
+                    self.pack_rows(&job.robot, &rows)?
+                        .unsqueeze(0)
+                        .map_err(internal)?,
+                ),
+                None => None,
+            },
+            video_latents: match &cfg.context {
+                Some(_) => Some(self.encode(&video)?),
+                None => None,
+            },
+        };
+        let encode = started.elapsed();
+
+        let rollout_started = Instant::now();
+        let causal = match &mut session.rollout {
+            Some(r) => r,
+            None => session.rollout.insert(
+                CausalSession::new(
+                    &self.model,
+                    &session.first_latent,
+                    job.seed,
+                    ChunkSolver::student(),
+                    None,
+                )
+                .map_err(rollout_error)?,
+            ),
+        };
+        let total = 1 + (rows.len() - 1) / factor;
+        let text = TextInput::Tasks(vec![job.task]);
+        causal
+            .extend(
+                &self.model,
+                &text,
+                &actions,
+                total,
+                job.deadline,
+                Some(&job.cancel),
+            )
+            .map_err(rollout_error)?;
+        let rollout = rollout_started.elapsed();
+        let started = Instant::now();
+        let decoded = self
+            .tokenizer
+            .decode(causal.latents())
+            .map_err(rollout_error)?;
+        let mut frames = tensor_to_frames(&decoded).map_err(internal)?;
+        let decode = started.elapsed();
+        if frames.len() != rows.len() {
+            return Err(EngineError::Internal(format!(
+                "the tokenizer decoded {} frames for {} rows",
+                frames.len(),
+                rows.len()
+            )));
+        }
+        let frames = frames.split_off(frames.len() - new_rows);
+        session.rows = rows;
+        Ok(ChunkFrames {
+            frames,
+            timings: RolloutTimings {
+                queued,
+                render,
+                encode,
+                rollout,
+                decode,
+            },
+        })
     }
 }

@@ -204,7 +204,11 @@ impl WorldModelBackbone for PixelBackbone {
         job: &SessionChunkJob,
     ) -> Result<ChunkFrames, EngineError> {
         let queued = job.submitted.elapsed();
-        let SessionState::Pixel(state) = state;
+        let SessionState::Pixel(state) = state else {
+            return Err(EngineError::Internal(
+                "a session opened on another backbone reached the pixel model".into(),
+            ));
+        };
         let started = Instant::now();
         let (video, joints) = render_and_pack(&job.robot, &job.camera, &job.rows)?;
         let render = started.elapsed();

@@ -355,3 +355,127 @@ pub fn rollout(
     stats.network_passes = passes_total;
     Ok(stats)
 }
+
+/// One causal rollout kept between chunks (imagination sessions, report Sec. 4.8;
+/// docs/ARCHITECTURE.md, "Imagination sessions"): the KV cache of every latent frame committed
+/// so far, the candidate's noise stream and the latents so far. Extending it chunk by chunk
+/// runs exactly the passes one [`rollout`] of the whole action sequence runs for a single
+/// candidate (the conditioning frame's prefill, then each new frame's solver steps and its
+/// commit), so a chunk costs only its new frames and the frames equal that rollout's.
+pub struct CausalSession {
+    cache: KvCache,
+    rng: ChaCha8Rng,
+    solver: ChunkSolver,
+    /// `[1, C_z, T, H, W]`, the first frame included.
+    latents: Tensor,
+}
+
+impl std::fmt::Debug for CausalSession {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("CausalSession")
+            .field("frames", &self.cache.frames())
+            .field("latents", &self.latents.dims())
+            .finish_non_exhaustive()
+    }
+}
+
+impl CausalSession {
+    /// A session from the encoded first frame `[C_z, 1, H, W]`; its noise is candidate 0's
+    /// stream of `seed` (as in a one-candidate [`rollout`]).
+    pub fn new(
+        model: &WorldModel,
+        first_latent: &Tensor,
+        seed: u64,
+        solver: ChunkSolver,
+        window: Option<Window>,
+    ) -> Result<Self> {
+        let (c, one, _, _) = first_latent
+            .dims4()
+            .map_err(|_| input_err("first_latent", "expected [C_z, 1, H, W]"))?;
+        if one != 1 || c != model.config().latent_channels {
+            return Err(input_err(
+                "first_latent",
+                format!(
+                    "shape {:?}, expected [{}, 1, H, W]",
+                    first_latent.dims(),
+                    model.config().latent_channels
+                ),
+            ));
+        }
+        Ok(Self {
+            cache: KvCache::new(model.num_attention_layers(), window),
+            rng: candidate_rng(seed, 0),
+            solver,
+            latents: first_latent.unsqueeze(0)?,
+        })
+    }
+
+    /// Latent frames so far, the first included.
+    pub fn frames(&self) -> usize {
+        self.latents.dims()[2]
+    }
+
+    /// Every latent so far, `[1, C_z, T, H, W]`.
+    pub fn latents(&self) -> &Tensor {
+        &self.latents
+    }
+
+    /// Extends the rollout to `total_frames` latent frames under `actions` (batch 1, covering
+    /// every frame from 0 to `total_frames - 1`: the actions of all chunks so far) and returns
+    /// the new latents `[1, C_z, total_frames - frames(), H, W]`. Cancellation and the
+    /// deadline are checked before every network pass; after an error the session cannot go
+    /// on (its cache may hold part of a frame).
+    pub fn extend(
+        &mut self,
+        model: &WorldModel,
+        text: &TextInput,
+        actions: &ActionConditions,
+        total_frames: usize,
+        deadline: Option<Instant>,
+        cancel: Option<&AtomicBool>,
+    ) -> Result<Tensor> {
+        if total_frames <= self.frames() {
+            return Err(input_err(
+                "total_frames",
+                format!("{total_frames} <= the {} frames so far", self.frames()),
+            ));
+        }
+        let check = |done: usize| -> Result<()> {
+            if cancel.is_some_and(|c| c.load(Ordering::Relaxed)) {
+                return Err(WorldModelError::Cancelled { steps_done: done });
+            }
+            if deadline.is_some_and(|d| Instant::now() >= d) {
+                return Err(WorldModelError::DeadlineExceeded { steps_done: done });
+            }
+            Ok(())
+        };
+        let first = self.latents.narrow(2, 0, 1)?;
+        if self.cache.frames() == 0 {
+            check(0)?;
+            prefill(model, &mut self.cache, &first, text, Some(actions))?;
+        }
+        let (_, c, _, h, w) = first.dims5()?;
+        let dev = first.device().clone();
+        let rng = &mut self.rng;
+        let mut noise = |_: usize, _: usize| -> Result<Tensor> {
+            Ok(randn(rng, &[c, 1, h, w], &dev)?.unsqueeze(0)?)
+        };
+        let mut chk = |d: usize| check(d);
+        let generated = generate_streaming(
+            model,
+            &mut self.cache,
+            total_frames,
+            &self.solver,
+            text,
+            Some(actions),
+            StreamHooks {
+                commit_last: true,
+                noise: &mut noise,
+                check: &mut chk,
+                observe: None,
+            },
+        )?;
+        self.latents = Tensor::cat(&[&self.latents, &generated], 2)?;
+        Ok(generated)
+    }
+}
