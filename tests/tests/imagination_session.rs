@@ -135,6 +135,32 @@ impl Client {
     }
 }
 
+/// The raw frames of one GenerateRollouts of `candidate` from the sessions' opening (same
+/// first frame, instruction, camera and seed as [`open_message`]).
+async fn one_rollout(
+    server: &TestServer,
+    emb: &Embodiments,
+    candidate: v1::ActionTrajectory,
+) -> Vec<Vec<u8>> {
+    let mut rollouts = RolloutsClient::new(server.channel().await);
+    let mut stream = rollouts
+        .generate_rollouts(v1::GenerateRolloutsRequest {
+            initial_frame: Some(initial_frame(SIZE)),
+            instruction: TASKS[0].into(),
+            robot: "franka_panda".into(),
+            camera: Some(small_camera(emb)),
+            candidates: vec![candidate],
+            seed: 3,
+            frame_format: v1::ImageFormat::RawRgb8 as i32,
+            sampling_steps: 0,
+        })
+        .await
+        .unwrap()
+        .into_inner();
+    let candidate = stream.next().await.unwrap().unwrap();
+    candidate.frames.iter().map(raw).collect()
+}
+
 fn pixel_handle(dir: &std::path::Path, memory: Option<MemoryBudget>) -> WorldModelHandle {
     WorldModelHandle::load(
         dir,
@@ -240,23 +266,7 @@ async fn chunks_stream_their_frames_equal_to_one_rollout_of_the_concatenation_wi
         .collect();
 
     // One GenerateRollouts of the concatenated trajectory gives the same frames.
-    let mut rollouts = RolloutsClient::new(server.channel().await);
-    let mut stream = rollouts
-        .generate_rollouts(v1::GenerateRolloutsRequest {
-            initial_frame: Some(initial_frame(SIZE)),
-            instruction: TASKS[0].into(),
-            robot: "franka_panda".into(),
-            camera: Some(small_camera(&emb)),
-            candidates: vec![rows(0, 7)],
-            seed: 3,
-            frame_format: v1::ImageFormat::RawRgb8 as i32,
-            sampling_steps: 0,
-        })
-        .await
-        .unwrap()
-        .into_inner();
-    let candidate = stream.next().await.unwrap().unwrap();
-    let rollout: Vec<Vec<u8>> = candidate.frames.iter().map(raw).collect();
+    let rollout = one_rollout(&server, &emb, rows(0, 7)).await;
     assert_eq!(rollout.len(), 7);
     assert_eq!(
         rollout[1..],
@@ -504,23 +514,7 @@ async fn the_dit_continues_from_its_kv_cache_and_equals_one_rollout() {
     let session_frames: Vec<Vec<u8>> = first.frames.iter().chain(&second.frames).map(raw).collect();
 
     // One GenerateRollouts of the concatenated rows gives the same frames.
-    let mut rollouts = RolloutsClient::new(server.channel().await);
-    let mut stream = rollouts
-        .generate_rollouts(v1::GenerateRolloutsRequest {
-            initial_frame: Some(initial_frame(SIZE)),
-            instruction: TASKS[0].into(),
-            robot: "franka_panda".into(),
-            camera: Some(small_camera(&emb)),
-            candidates: vec![rows(0, 9)],
-            seed: 3,
-            frame_format: v1::ImageFormat::RawRgb8 as i32,
-            sampling_steps: 0,
-        })
-        .await
-        .unwrap()
-        .into_inner();
-    let candidate = stream.next().await.unwrap().unwrap();
-    let rollout: Vec<Vec<u8>> = candidate.frames.iter().map(raw).collect();
+    let rollout = one_rollout(&server, &emb, rows(0, 9)).await;
     assert_eq!(rollout.len(), 9);
     assert_eq!(
         rollout[1..],

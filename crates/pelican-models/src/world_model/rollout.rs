@@ -166,6 +166,24 @@ fn candidate_rng(seed: u64, index: usize) -> ChaCha8Rng {
     ChaCha8Rng::seed_from_u64(seed ^ (index as u64 + 1).wrapping_mul(0x9E37_79B9_7F4A_7C15))
 }
 
+/// `(C_z, H, W)` of an encoded first frame `[C_z, 1, H, W]` that fits `model`.
+fn check_first_latent(model: &WorldModel, first_latent: &Tensor) -> Result<(usize, usize, usize)> {
+    let (c, one, h, w) = first_latent
+        .dims4()
+        .map_err(|_| input_err("first_latent", "expected [C_z, 1, H, W]"))?;
+    if one != 1 || c != model.config().latent_channels {
+        return Err(input_err(
+            "first_latent",
+            format!(
+                "shape {:?}, expected [{}, 1, H, W]",
+                first_latent.dims(),
+                model.config().latent_channels
+            ),
+        ));
+    }
+    Ok((c, h, w))
+}
+
 /// Generate every candidate's rollout; `on_done` receives each as its sub-batch finishes.
 pub fn rollout(
     model: &WorldModel,
@@ -174,20 +192,7 @@ pub fn rollout(
     opts: &RolloutOptions,
     on_done: &mut dyn FnMut(CandidateRollout) -> Result<()>,
 ) -> Result<RolloutStats> {
-    let (c, one, h, w) = req
-        .first_latent
-        .dims4()
-        .map_err(|_| input_err("first_latent", "expected [C_z, 1, H, W]"))?;
-    if one != 1 || c != model.config().latent_channels {
-        return Err(input_err(
-            "first_latent",
-            format!(
-                "shape {:?}, expected [{}, 1, H, W]",
-                req.first_latent.dims(),
-                model.config().latent_channels
-            ),
-        ));
-    }
+    let (c, h, w) = check_first_latent(model, req.first_latent)?;
     if req.candidates.is_empty() {
         return Err(input_err(
             "candidates",
@@ -389,19 +394,7 @@ impl CausalSession {
         solver: ChunkSolver,
         window: Option<Window>,
     ) -> Result<Self> {
-        let (c, one, _, _) = first_latent
-            .dims4()
-            .map_err(|_| input_err("first_latent", "expected [C_z, 1, H, W]"))?;
-        if one != 1 || c != model.config().latent_channels {
-            return Err(input_err(
-                "first_latent",
-                format!(
-                    "shape {:?}, expected [{}, 1, H, W]",
-                    first_latent.dims(),
-                    model.config().latent_channels
-                ),
-            ));
-        }
+        check_first_latent(model, first_latent)?;
         Ok(Self {
             cache: KvCache::new(model.num_attention_layers(), window),
             rng: candidate_rng(seed, 0),
