@@ -954,28 +954,13 @@ mod tests {
         let e = p.frames(&[&f[..10]]).unwrap_err();
         assert!(e.to_string().contains("frames"), "{e}");
     }
-}
-
-#[cfg(test)]
-mod gradient_tests {
-    use super::*;
 
     /// Every variable a phase uses gets a gradient through the keypoint softmax, the trunk
     /// included; the other phase's head gets none.
     #[test]
     fn every_layer_of_a_phase_gets_gradients() {
-        let p = PlanPolicy::new(
-            PlanPolicyConfig {
-                frame_size: 16,
-                channels: [4, 4, 4],
-                hidden: 8,
-                ..PlanPolicyConfig::default()
-            },
-            7,
-            &Device::Cpu,
-        )
-        .unwrap();
-        let f: Vec<u8> = (0..16 * 16 * 3).map(|i| (i * 7 % 255) as u8).collect();
+        let p = tiny();
+        let f = frame(7);
         let x = p.frames(&[&f]).unwrap();
         let actions = actions_tensor([[0.3, -0.1]].into_iter(), &Device::Cpu).unwrap();
         let loss = p
