@@ -10,9 +10,16 @@ OUT=models/demo
 LOGS=$OUT/logs
 BIN=target/release/pelican
 mkdir -p "$DATA" "$LOGS"
+# Each stage's start and end go to $LOGS/train_sh_times.log (UTC), so the script's time can be
+# summed across interrupted and resumed invocations.
+stamp() { echo "$(date -u +%FT%TZ) $*" | tee -a "$LOGS/train_sh_times.log"; }
+stamp "invocation start (data: $DATA)"
+trap 'stamp "invocation end (exit $?)"' EXIT
 
+stamp "build"
 cargo build --release -p pelican-cli
 
+stamp "1. episodes"
 # 1. Reference-world episodes (disjoint seed ranges per split), every policy of the mix
 #    (the five checkpoints, the Best-of-N candidate sampler and near-miss grasps), both outcomes.
 [ -f "$DATA/train/manifest.json" ] ||
@@ -23,6 +30,7 @@ cargo build --release -p pelican-cli
 [ -f "$DATA/validation/manifest.json" ] ||
   $BIN sim generate --task pick_place --episodes 300 --split validation --out "$DATA/validation"
 
+stamp "2. pixel world model"
 # 2. The embedded default world model: the pixel-space convolutional backbone (one-step
 #    regression weighted on changing pixels, noise on the conditioning frame; see
 #    docs/ARCHITECTURE.md). One thread measured fastest on 2 cores; the binary keeps glibc
@@ -69,6 +77,7 @@ for stage in more more2 unroll; do
   cp "$DATA/world_model_pixel_$stage/loss_log.jsonl" "$LOGS/world_model_pixel_$stage.loss.jsonl"
 done
 
+stamp "2b. latent DiT"
 # 2b. The report's latent DiT, kept beside it for the side-by-side measurement: patch
 #     tokenizer fitted on the episodes, then bidirectional flow matching, causal teacher
 #     forcing and 4-step ODE distillation (report Sec. 3.1 and 3.4).
@@ -82,12 +91,14 @@ for stage in "$DATA"/world_model/*_*/; do
   [ -f "$stage/loss_log.jsonl" ] && cp "$stage/loss_log.jsonl" "$LOGS/world_model_$(basename "$stage").loss.jsonl"
 done
 
+stamp "3. evaluator"
 # 3. Evaluator: a Qwen3-VL-architecture model trained from scratch on simulator videos
 #    (without corrupted clips: see evaluator_full_train.json and models/demo/README.md).
 $BIN train evaluator --stage full --data "$DATA/train" --val-data "$DATA/validation" \
   --out $OUT/evaluator --steps 600 --seed 0 --config $OUT/evaluator_full_train.json \
   2>&1 | tee "$LOGS/evaluator_full.log"
 
+stamp "4. evaluator LoRA data and stage"
 # 4. The evaluator's second stage (report Sec. 4.1): world-model videos of simulator episodes'
 #    own actions (every policy of the mix, both outcomes), labelled by the simulator, and the
 #    LoRA adapter fine-tuned on them. Written beside the data, not into models/demo: on the
@@ -107,4 +118,5 @@ $BIN train evaluator --stage lora --base $OUT/evaluator --data "$DATA/train_imag
   --val-data "$DATA/validation_imagined" --out "$DATA/evaluator_lora" --seed 0 \
   --config $OUT/evaluator_full_train.json 2>&1 | tee "$LOGS/evaluator_lora.log"
 
+stamp "done"
 du -sh $OUT
