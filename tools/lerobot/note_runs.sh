@@ -45,11 +45,17 @@ t "$pelican" eval --suite "$work/suite/lerobot_pick_place.toml" --out "$work/eva
   --episodes 64 --format lerobot --out "$work/lerobot/train"
 cat > "$work/wm_train.json" <<JSON
 {"model": {"backbone": "pixel_unet", "channels": [24, 48, 96], "mid_blocks": 1},
- "steps": ${WM_STEPS:-40}, "batch": 8, "lr": 0.002, "warmup_steps": 10, "change_weight": 20.0,
+ "steps": ${WM_STEPS:-300}, "batch": 8, "lr": 0.002, "warmup_steps": 10, "change_weight": 20.0,
  "cond_noise": 0.03, "unroll": 1, "seed": 1, "checkpoint_every": 20}
 JSON
 t "$pelican" train world-model --config "$work/wm_train.json" --lerobot "$work/lerobot/train" \
   --mapping "$mapping" --out "$work/wm"
+# 3b. The same run on the same episodes in pelican's own format (the same seeds, written without
+# the LeRobot round trip): the two loss curves differ only by what the video codec changed.
+[ -d "$work/episodes_train" ] || "$pelican" sim generate --task pick_place --split train \
+  --episodes 64 --out "$work/episodes_train"
+t "$pelican" train world-model --config "$work/wm_train.json" --episodes "$work/episodes_train" \
+  --out "$work/wm_episodes"
 
 # 4. Throughput: imagined rollouts of the demo world model written as LeRobot v3.0 datasets,
 # beside the same rollouts written as episodes-v1 (the export's own cost is the difference).
