@@ -30,6 +30,38 @@ stamp "1. episodes"
 [ -f "$DATA/validation/manifest.json" ] ||
   $BIN sim generate --task pick_place --episodes 300 --split validation --out "$DATA/validation"
 
+# 2b and 3 (the latent DiT, then the evaluator) need only the episodes, so they run beside the
+# pixel chain of stage 2, each on one thread: two one-thread jobs use the 2 cores better than
+# either job on both (docs/benchmarks.md: a second thread waits on descheduled peers). Their
+# output goes to their logs; the script waits for them at the end and fails if they failed.
+(
+  stamp "2b. latent DiT"
+  # 2b. The report's latent DiT, kept beside it for the side-by-side measurement: patch
+  #     tokenizer fitted on the episodes, then bidirectional flow matching, causal teacher
+  #     forcing and 4-step ODE distillation (report Sec. 3.1 and 3.4).
+  RAYON_NUM_THREADS=1 $BIN train world-model --config $OUT/world_model_train.json \
+    --episodes "$DATA/train" --out "$DATA/world_model" > "$LOGS/world_model.log" 2>&1
+  LAST=$(ls -d "$DATA"/world_model/*_ode_distillation)
+  mkdir -p $OUT/world_model_dit
+  cp "$LAST"/{config.json,model.safetensors,buffers.safetensors,tasks.json} $OUT/world_model_dit/
+  rm -rf $OUT/world_model_dit/tokenizer && cp -r "$LAST/tokenizer" $OUT/world_model_dit/tokenizer
+  for stage in "$DATA"/world_model/*_*/; do
+    [ -f "$stage/loss_log.jsonl" ] &&
+      cp "$stage/loss_log.jsonl" "$LOGS/world_model_$(basename "$stage").loss.jsonl"
+  done
+
+  stamp "3. evaluator"
+  # 3. Evaluator: a Qwen3-VL-architecture model trained from scratch on simulator videos
+  #    (without corrupted clips: see evaluator_full_train.json and models/demo/README.md).
+  RAYON_NUM_THREADS=1 $BIN train evaluator --stage full --data "$DATA/train" \
+    --val-data "$DATA/validation" --out $OUT/evaluator --steps 600 --seed 0 \
+    --config $OUT/evaluator_full_train.json \
+    > "$LOGS/evaluator_full.log" 2>&1
+  stamp "2b and 3 done"
+) &
+side=$!
+trap 'rc=$?; pkill -P "$side" 2>/dev/null || true; stamp "invocation end (exit $rc)"' EXIT
+
 stamp "2. pixel world model"
 # 2. The embedded default world model: the pixel-space convolutional backbone (one-step
 #    regression weighted on changing pixels, noise on the conditioning frame; see
@@ -61,7 +93,7 @@ RAYON_NUM_THREADS=1 \
     --episodes "$DATA/train_pixel" --init-from "$DATA/world_model_pixel_more" \
     --out "$DATA/world_model_pixel_more2" \
     2>&1 | tee "$LOGS/world_model_pixel_more2.log"
-#    Last, 2,500 steps of two-step unrolls from those weights (each sample fed its own first
+#    Then 2,500 steps of two-step unrolls from those weights (each sample fed its own first
 #    prediction, gradients through both steps; seed 4): against the drift that compounds over
 #    a rollout, the cube fading during a carry.
 RAYON_NUM_THREADS=1 \
@@ -69,54 +101,28 @@ RAYON_NUM_THREADS=1 \
     --episodes "$DATA/train_pixel" --init-from "$DATA/world_model_pixel_more2" \
     --out "$DATA/world_model_pixel_unroll" \
     2>&1 | tee "$LOGS/world_model_pixel_unroll.log"
+#    Last, 2,500 more two-step unrolls with half of each batch drawn from contact transitions
+#    (at and two after a gripper opens or closes: grasps, near-misses, releases; peak 5e-4,
+#    seed 6): the moments that decide the outcome.
+RAYON_NUM_THREADS=1 \
+  $BIN train world-model --config $OUT/world_model_pixel_unroll_contact.json \
+    --episodes "$DATA/train_pixel" --init-from "$DATA/world_model_pixel_unroll" \
+    --out "$DATA/world_model_pixel_unroll_contact" \
+    2>&1 | tee "$LOGS/world_model_pixel_unroll_contact.log"
 mkdir -p $OUT/world_model
-cp "$DATA"/world_model_pixel_unroll/{config.json,model.safetensors,tasks.json} $OUT/world_model/
+cp "$DATA"/world_model_pixel_unroll_contact/{config.json,model.safetensors,tasks.json} \
+  $OUT/world_model/
 chmod 644 $OUT/world_model/*
 cp "$DATA/world_model_pixel/loss_log.jsonl" "$LOGS/world_model_pixel.loss.jsonl"
-for stage in more more2 unroll; do
+for stage in more more2 unroll unroll_contact; do
   cp "$DATA/world_model_pixel_$stage/loss_log.jsonl" "$LOGS/world_model_pixel_$stage.loss.jsonl"
 done
 
-stamp "2b. latent DiT"
-# 2b. The report's latent DiT, kept beside it for the side-by-side measurement: patch
-#     tokenizer fitted on the episodes, then bidirectional flow matching, causal teacher
-#     forcing and 4-step ODE distillation (report Sec. 3.1 and 3.4).
-$BIN train world-model --config $OUT/world_model_train.json --episodes "$DATA/train" \
-  --out "$DATA/world_model" 2>&1 | tee "$LOGS/world_model.log"
-LAST=$(ls -d "$DATA"/world_model/*_ode_distillation)
-mkdir -p $OUT/world_model_dit
-cp "$LAST"/{config.json,model.safetensors,buffers.safetensors,tasks.json} $OUT/world_model_dit/
-rm -rf $OUT/world_model_dit/tokenizer && cp -r "$LAST/tokenizer" $OUT/world_model_dit/tokenizer
-for stage in "$DATA"/world_model/*_*/; do
-  [ -f "$stage/loss_log.jsonl" ] && cp "$stage/loss_log.jsonl" "$LOGS/world_model_$(basename "$stage").loss.jsonl"
-done
+# The evaluator's second stage (LoRA on world-model videos, report Sec. 4.1) is not part of
+# the embedded default (models/demo/README.md); models/demo/evaluator_lora.sh reruns it on
+# these models and this data.
 
-stamp "3. evaluator"
-# 3. Evaluator: a Qwen3-VL-architecture model trained from scratch on simulator videos
-#    (without corrupted clips: see evaluator_full_train.json and models/demo/README.md).
-$BIN train evaluator --stage full --data "$DATA/train" --val-data "$DATA/validation" \
-  --out $OUT/evaluator --steps 600 --seed 0 --config $OUT/evaluator_full_train.json \
-  2>&1 | tee "$LOGS/evaluator_full.log"
-
-stamp "4. evaluator LoRA data and stage"
-# 4. The evaluator's second stage (report Sec. 4.1): world-model videos of simulator episodes'
-#    own actions (every policy of the mix, both outcomes), labelled by the simulator, and the
-#    LoRA adapter fine-tuned on them. Written beside the data, not into models/demo: on the
-#    demo's decisions it raised the ranking figures but lowered Best-of-N recall on two of three
-#    seeds (models/demo/README.md), so the embedded default serves the base evaluator. Copy
-#    $DATA/evaluator_lora to models/demo/evaluator_lora to serve it.
-[ -f "$DATA/validation_pixel/manifest.json" ] ||
-  $BIN sim generate --task pick_place --episodes 300 --split validation --policy all \
-    --out "$DATA/validation_pixel"
-[ -f "$DATA/train_imagined/manifest.json" ] ||
-  $BIN imagine --episodes "$DATA/train_pixel" --world-model $OUT/world_model --limit 800 \
-    --out "$DATA/train_imagined" --seed 1
-[ -f "$DATA/validation_imagined/manifest.json" ] ||
-  $BIN imagine --episodes "$DATA/validation_pixel" --world-model $OUT/world_model --limit 200 \
-    --out "$DATA/validation_imagined" --seed 2
-$BIN train evaluator --stage lora --base $OUT/evaluator --data "$DATA/train_imagined" \
-  --val-data "$DATA/validation_imagined" --out "$DATA/evaluator_lora" --seed 0 \
-  --config $OUT/evaluator_full_train.json 2>&1 | tee "$LOGS/evaluator_lora.log"
-
+stamp "2. done; waiting for 2b and 3"
+wait "$side"
 stamp "done"
 du -sh $OUT
