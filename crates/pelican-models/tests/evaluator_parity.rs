@@ -5,12 +5,12 @@
 
 use std::collections::HashMap;
 
-use candle_core::{DType, Device, Tensor};
+use candle_core::{DType, Tensor};
 use pelican_models::evaluator::forward_io::read_inputs;
 use pelican_models::evaluator::{LoraAdapter, Qwen3VlConfig, Qwen3VlModel};
 
 mod evaluator_common;
-use evaluator_common::{CASES, fixtures, load, max_abs_diff};
+use evaluator_common::{CASES, fixtures, load, max_abs_diff, test_device};
 
 const TOL: f32 = 1e-4;
 const LOGIT_CASES: [&str; 4] = ["text", "image", "video", "image_video"];
@@ -22,7 +22,7 @@ fn check_model(name: &str, with_lora: bool) {
         &dir.join("model"),
         adapter.as_ref(),
         DType::F32,
-        &Device::Cpu,
+        &test_device(),
     )
     .unwrap();
     let tag = if with_lora { "lora" } else { "base" };
@@ -127,7 +127,7 @@ fn config_errors_name_the_field() {
 #[test]
 fn bad_inputs_are_refused_with_the_field() {
     let dir = fixtures().join("tiny_a/model");
-    let (model, _) = Qwen3VlModel::load(&dir, None, DType::F32, &Device::Cpu).unwrap();
+    let (model, _) = Qwen3VlModel::load(&dir, None, DType::F32, &test_device()).unwrap();
     let mut inputs = read_inputs(&fixtures().join("inputs_image.safetensors")).unwrap();
     inputs.image_grid_thw = vec![[1, 4, 4]];
     let err = model.forward(&inputs).unwrap_err().to_string();
@@ -153,11 +153,11 @@ fn forward_files_writes_transformers_hidden_and_logits() {
         &fixtures().join("inputs_image_video.safetensors"),
         &out,
         DType::F32,
-        &Device::Cpu,
+        &test_device(),
     )
     .unwrap();
     assert_eq!(summary.lora.as_ref().map(|r| r.patched.len()), Some(21));
-    let got = candle_core::safetensors::load(&out, &Device::Cpu).unwrap();
+    let got = candle_core::safetensors::load(&out, &test_device()).unwrap();
     let expected = load("tiny_b/out_image_video.safetensors");
     assert_eq!(
         got["hidden"].dims(),
@@ -202,8 +202,8 @@ fn sharded_checkpoint_loads_like_the_single_file() {
         index.to_string(),
     )
     .unwrap();
-    let (sharded, _) = Qwen3VlModel::load(tmp.path(), None, DType::F32, &Device::Cpu).unwrap();
-    let (single, _) = Qwen3VlModel::load(&src, None, DType::F32, &Device::Cpu).unwrap();
+    let (sharded, _) = Qwen3VlModel::load(tmp.path(), None, DType::F32, &test_device()).unwrap();
+    let (single, _) = Qwen3VlModel::load(&src, None, DType::F32, &test_device()).unwrap();
     let inputs = read_inputs(&fixtures().join("inputs_video.safetensors")).unwrap();
     let a = sharded.forward(&inputs).unwrap();
     let b = single.forward(&inputs).unwrap();
@@ -216,7 +216,7 @@ fn reduced_precision_runs_close_to_f32() {
     let inputs = read_inputs(&fixtures().join("inputs_image_video.safetensors")).unwrap();
     let expected = load("tiny_a/out_image_video.safetensors");
     for (dtype, tol) in [(DType::BF16, 0.25), (DType::F16, 0.03)] {
-        let (model, _) = Qwen3VlModel::load(&dir, None, dtype, &Device::Cpu).unwrap();
+        let (model, _) = Qwen3VlModel::load(&dir, None, dtype, &test_device()).unwrap();
         let h = model
             .forward(&inputs)
             .unwrap()

@@ -18,7 +18,7 @@ mod world_model_common;
 use std::collections::{BTreeSet, HashMap};
 use std::path::{Path, PathBuf};
 
-use candle_core::{DType, Device, Tensor};
+use candle_core::{DType, Tensor};
 use pelican_models::pixel::{
     PixelCandidate, PixelConfig, PixelRolloutOptions, PixelRolloutRequest, PixelUnet,
     PixelWorldModel,
@@ -33,17 +33,21 @@ use pelican_models::world_model::{
     ActionConditions, DitInput, DitOutput, KvCache, ModelAttention, TextInput, Window, WorldModel,
     load_model,
 };
-use world_model_common::{max_abs, max_abs_diff};
+use world_model_common::{max_abs, max_abs_diff, test_device};
 
 /// The bound every check is held to.
 const TOL: f32 = 1e-4;
 
 fn dir() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/world_model/twin")
+    // `CARGO_MANIFEST_DIR` at run time where set (cargo test sets it; tools/gpu/check.sh sets
+    // it for test binaries built on another machine), else where this was compiled.
+    let crate_dir = std::env::var_os("CARGO_MANIFEST_DIR")
+        .map_or_else(|| PathBuf::from(env!("CARGO_MANIFEST_DIR")), PathBuf::from);
+    crate_dir.join("tests/fixtures/world_model/twin")
 }
 
 fn io(name: &str) -> HashMap<String, Tensor> {
-    candle_core::safetensors::load(dir().join(name), &Device::Cpu).expect("fixture loads")
+    candle_core::safetensors::load(dir().join(name), &test_device()).expect("fixture loads")
 }
 
 fn get<'a>(io: &'a HashMap<String, Tensor>, name: &str) -> &'a Tensor {
@@ -75,7 +79,7 @@ fn check(what: &str, ours: &Tensor, twin: &Tensor) {
 
 /// Names of a safetensors file.
 fn names_in(path: &Path) -> BTreeSet<String> {
-    candle_core::safetensors::load(path, &Device::Cpu)
+    candle_core::safetensors::load(path, &test_device())
         .expect("weights load")
         .into_keys()
         .collect()
@@ -169,7 +173,7 @@ struct Dit {
 }
 
 fn dit() -> Dit {
-    let model = load_model(&dir().join("dit"), &Device::Cpu, false).expect("DiT loads");
+    let model = load_model(&dir().join("dit"), &test_device(), false).expect("DiT loads");
     let io = io("dit_io.safetensors");
     let ids = get(&io, "task_ids").to_vec1::<i64>().unwrap();
     let text = TextInput::Tasks(ids.iter().map(|&i| i as u32).collect());
@@ -201,7 +205,7 @@ fn twin_checkpoint_names_are_exactly_the_rust_models_parameters() {
 
     let cfg: PixelConfig = pelican_models::pixel::read_config(&dir().join("pixel")).unwrap();
     let varmap = candle_nn::VarMap::new();
-    let vb = candle_nn::VarBuilder::from_varmap(&varmap, DType::F32, &Device::Cpu);
+    let vb = candle_nn::VarBuilder::from_varmap(&varmap, DType::F32, &test_device());
     PixelUnet::new(&cfg, vb).unwrap();
     assert_eq!(
         names_of(&varmap),
@@ -235,7 +239,9 @@ fn dit_teacher_forcing_forward_under_the_block_causal_mask_matches_the_twin() {
     assert_eq!(layout.positions, vec![0, 1, 2, 1, 2]);
     let (_, _, _, h, w) = latents.dims5().unwrap();
     let p = d.model.config().patch_spatial;
-    let mask = layout.mask((h / p) * (w / p), None, &Device::Cpu).unwrap();
+    let mask = layout
+        .mask((h / p) * (w / p), None, &test_device())
+        .unwrap();
     let out = forward_case(
         &d.model,
         &d.io,
@@ -372,7 +378,7 @@ fn check_grads(
 fn dense_dit_with_text_embeddings_forward_and_gradients_match_the_twin() {
     // The other DiT variant: dense FFNs, `crossattn_proj` over external text embeddings, no
     // action pathways or padding-mask channel, two conditioning frames.
-    let model = load_model(&dir().join("dit_dense"), &Device::Cpu, false).expect("DiT loads");
+    let model = load_model(&dir().join("dit_dense"), &test_device(), false).expect("DiT loads");
     assert!(model.config().moe.is_none() && model.config().action.is_none());
     let io = io("dit_dense_io.safetensors");
     let text = TextInput::Embeddings(get(&io, "text").clone());
@@ -404,7 +410,7 @@ fn dense_dit_with_text_embeddings_forward_and_gradients_match_the_twin() {
 
 #[test]
 fn patch_tokenizer_encode_decode_and_fit_match_the_twin() {
-    let dev = Device::Cpu;
+    let dev = test_device();
     let io = io("tokenizer_io.safetensors");
     let tok = PatchTokenizer::load(&dir().join("tokenizer"), &dev).unwrap();
     let encoded = tok.encode(get(&io, "video")).unwrap();
@@ -451,7 +457,7 @@ fn patch_tokenizer_encode_decode_and_fit_match_the_twin() {
 
 #[test]
 fn pixel_unet_step_and_rollout_match_the_twin() {
-    let dev = Device::Cpu;
+    let dev = test_device();
     let io = io("pixel_io.safetensors");
     let folder = dir().join("pixel");
     let cfg = pelican_models::pixel::read_config(&folder).unwrap();

@@ -62,12 +62,15 @@ fn cpu_seconds() -> f64 {
 }
 
 /// One warm-up, then `repeats` timed runs: median wall and CPU seconds and every wall time.
-fn time(repeats: usize, mut f: impl FnMut() -> Res<()>) -> Res<Value> {
+/// Each run ends when `dev` has finished its queued work (a GPU runs kernels asynchronously).
+fn time(dev: &Device, repeats: usize, mut f: impl FnMut() -> Res<()>) -> Res<Value> {
     f()?;
+    dev.synchronize()?;
     let (mut wall, mut cpu) = (Vec::new(), Vec::new());
     for _ in 0..repeats {
         let (t0, c0) = (Instant::now(), cpu_seconds());
         f()?;
+        dev.synchronize()?;
         wall.push(t0.elapsed().as_secs_f64());
         cpu.push(cpu_seconds() - c0);
     }
@@ -83,6 +86,8 @@ struct Args {
     only: Option<Vec<String>>,
     repo: PathBuf,
     eval_dir: Option<PathBuf>,
+    /// `cpu` (the side-by-side script) or `cuda:N` (tools/gpu/check.sh, a CUDA build).
+    device: String,
 }
 
 fn args() -> Args {
@@ -91,6 +96,7 @@ fn args() -> Args {
         only: None,
         repo: PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../.."),
         eval_dir: None,
+        device: "cpu".into(),
     };
     let mut it = std::env::args().skip(1);
     while let Some(x) = it.next() {
@@ -98,6 +104,8 @@ fn args() -> Args {
             "--repeats" => a.repeats = it.next().and_then(|s| s.parse().ok()).unwrap_or(5),
             "--only" => a.only = it.next().map(|s| s.split(',').map(str::to_owned).collect()),
             "--eval-dir" => a.eval_dir = it.next().map(PathBuf::from),
+            "--repo" => a.repo = it.next().map(PathBuf::from).unwrap_or(a.repo),
+            "--device" => a.device = it.next().unwrap_or_default(),
             // cargo bench passes --bench; anything else is ignored too
             _ => {}
         }
@@ -128,9 +136,11 @@ fn gemms(dev: &Device) -> Res<Value> {
         let a = randn(&mut rng, &[m, k], dev)?;
         let b = randn(&mut rng, &[k, n], dev)?;
         a.matmul(&b)?;
+        dev.synchronize()?;
         // calls per sample: about 0.1 s of work
         let t0 = Instant::now();
         a.matmul(&b)?;
+        dev.synchronize()?;
         let once = t0.elapsed().as_secs_f64().max(1e-6);
         let calls = ((0.1 / once) as usize).clamp(1, 10_000);
         let mut per = Vec::new();
@@ -139,6 +149,7 @@ fn gemms(dev: &Device) -> Res<Value> {
             for _ in 0..calls {
                 a.matmul(&b)?;
             }
+            dev.synchronize()?;
             per.push(t0.elapsed().as_secs_f64() / calls as f64);
         }
         let s = median(per);
@@ -177,7 +188,7 @@ fn dit_train(cfg: &DitConfig, batch: usize, repeats: usize, dev: &Device) -> Res
     tc.batch_size = batch;
     tc.checkpoint_every = 0;
     let mut trainer = Trainer::new(cfg, tc, &dir, None, dev)?;
-    let r = time(repeats, || {
+    let r = time(dev, repeats, || {
         trainer.train_step(&data)?;
         Ok(())
     });
@@ -230,7 +241,7 @@ fn pixel_train(cfg: &PixelConfig, batch: usize, repeats: usize, dev: &Device) ->
         .collect();
     let weight = Tensor::from_vec(w, (batch, r, r, 1), dev)?;
     let tasks = Tensor::zeros(batch, DType::U32, dev)?;
-    let mut out = time(repeats, || {
+    let mut out = time(dev, repeats, || {
         let pred = net.step(&inputs, &joints, &tasks)?;
         let err = (&pred - &target)?.sqr()?.broadcast_mul(&weight)?;
         let loss = err.sum_all()?.div(&(weight.sum_all()? * 3.0)?)?;
@@ -291,7 +302,7 @@ fn dit_rollout(dir: &Path, repeats: usize, dev: &Device) -> Res<Vec<(String, Val
             ..Default::default()
         };
         let mut passes = 0;
-        let mut r = time(repeats, || {
+        let mut r = time(dev, repeats, || {
             passes = rollout(&model, None, &req, &opts, &mut |_| Ok(()))?.network_passes;
             Ok(())
         })?;
@@ -339,7 +350,7 @@ fn pixel_rollout(dir: &Path, repeats: usize, dev: &Device) -> Res<Vec<(String, V
             max_batch: 10,
             ..Default::default()
         };
-        let mut r = time(repeats, || {
+        let mut r = time(dev, repeats, || {
             model.rollout(&req, &opts, &mut |_| Ok(()))?;
             Ok(())
         })?;
@@ -360,7 +371,7 @@ fn evaluator(dir: &Path, repeats: usize, dev: &Device) -> Res<Value> {
     use pelican_models::evaluator::forward_io::read_inputs;
     let inputs = read_inputs(&dir.join("inputs.safetensors"))?;
     let (model, _) = Qwen3VlModel::load(&dir.join("model"), None, DType::F32, dev)?;
-    time(repeats, || {
+    time(dev, repeats, || {
         model.forward(&inputs)?;
         Ok(())
     })
@@ -368,13 +379,20 @@ fn evaluator(dir: &Path, repeats: usize, dev: &Device) -> Res<Value> {
 
 fn main() -> Res<()> {
     let a = args();
-    let dev = Device::Cpu;
+    let dev = match a.device.as_str() {
+        "cpu" => Device::Cpu,
+        spec => match spec.strip_prefix("cuda:").and_then(|n| n.parse().ok()) {
+            Some(ordinal) => Device::new_cuda(ordinal)?,
+            None => return Err(format!("--device {spec}: expected cpu or cuda:N").into()),
+        },
+    };
     let mut out = serde_json::Map::new();
     out.insert(
         "threads".into(),
         json!(candle_core::utils::get_num_threads()),
     );
     out.insert("repeats".into(), json!(a.repeats));
+    out.insert("device".into(), json!(a.device));
     let demo_dit = a.repo.join("models/demo/world_model_dit");
     let demo_pixel = a.repo.join("models/demo/world_model");
     if wanted(&a, "gemm") {

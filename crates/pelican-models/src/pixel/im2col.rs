@@ -100,15 +100,69 @@ impl CustomOp1 for Col2Im3x3 {
     }
 }
 
-/// 3x3 neighbourhoods of a channel-last image: `[B, H, W, C]` -> `[B, H, W, 9 C]`.
+/// 3x3 neighbourhoods of a channel-last image: `[B, H, W, C]` -> `[B, H, W, 9 C]`. f32 on CPU
+/// runs the kernel above; other dtypes and devices (a GPU build) the composite of
+/// [`im2col_3x3_composite`], whose backward candle derives.
 pub fn im2col_3x3(x: &Tensor) -> Result<Tensor> {
-    x.contiguous()?.apply_op1(Im2Col3x3)
+    if crate::ops::fused::fused_ok(x) {
+        x.contiguous()?.apply_op1(Im2Col3x3)
+    } else {
+        im2col_3x3_composite(x)
+    }
+}
+
+/// The same layout from candle ops that every device has: zero-pad H and W by one, then the
+/// nine shifted windows side by side on the channel axis, slot `3 dy + dx` first to last.
+pub fn im2col_3x3_composite(x: &Tensor) -> Result<Tensor> {
+    let (_, h, w, _) = x.dims4()?;
+    let padded = x.pad_with_zeros(1, 1, 1)?.pad_with_zeros(2, 1, 1)?;
+    let mut slots = Vec::with_capacity(9);
+    for dy in 0..3 {
+        for dx in 0..3 {
+            slots.push(padded.narrow(1, dy, h)?.narrow(2, dx, w)?);
+        }
+    }
+    Tensor::cat(&slots, 3)
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
     use candle_core::{Device, Var};
+
+    /// The composite (the path of other devices) equals the kernel in value and gradient.
+    #[test]
+    fn the_composite_matches_the_kernel_in_value_and_gradient() -> Result<()> {
+        let dev = Device::Cpu;
+        let (b, h, w, c) = (2, 5, 4, 3);
+        let xs: Vec<f32> = (0..b * h * w * c)
+            .map(|i| ((i * 29) % 19) as f32 / 5.0 - 1.7)
+            .collect();
+        let x = Var::from_vec(xs, (b, h, w, c), &dev)?;
+        let kernel = im2col_3x3(x.as_tensor())?;
+        let composite = im2col_3x3_composite(x.as_tensor())?;
+        assert_eq!(kernel.dims(), &[b, h, w, 9 * c]);
+        assert_eq!(composite.dims(), kernel.dims());
+        let diff = |a: &Tensor, z: &Tensor| -> Result<f32> {
+            (a - z)?.abs()?.flatten_all()?.max(0)?.to_scalar::<f32>()
+        };
+        assert_eq!(diff(&kernel, &composite)?, 0.0);
+        // A weight that differs per slot, so a slot-order error shows in the gradient.
+        let ws: Vec<f32> = (0..b * h * w * 9 * c)
+            .map(|i| ((i * 13) % 11) as f32 / 3.0 - 1.5)
+            .collect();
+        let weight = Tensor::from_vec(ws, (b, h, w, 9 * c), &dev)?;
+        let gk = (&kernel * &weight)?.sum_all()?.backward()?;
+        let gc = (&composite * &weight)?.sum_all()?.backward()?;
+        let (gk, gc) = (gk.get(&x).expect("grad"), gc.get(&x).expect("grad"));
+        assert!(
+            diff(gk, gc)? < 1e-5,
+            "gradient differs by {}",
+            diff(gk, gc)?
+        );
+        assert!(gk.abs()?.sum_all()?.to_scalar::<f32>()? > 1.0);
+        Ok(())
+    }
 
     /// The im2col GEMM equals candle's own conv2d (NCHW) in value and in both gradients.
     #[test]

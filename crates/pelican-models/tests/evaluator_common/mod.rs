@@ -19,7 +19,11 @@ pub const CASES: [&str; 6] = [
 
 /// The committed fixtures of tools/fixtures/evaluator/gen_qwen3vl_fixtures.py.
 pub fn fixtures() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/evaluator")
+    // `CARGO_MANIFEST_DIR` at run time where set (cargo test sets it; tools/gpu/check.sh sets
+    // it for test binaries built on another machine), else where this was compiled.
+    let crate_dir = std::env::var_os("CARGO_MANIFEST_DIR")
+        .map_or_else(|| PathBuf::from(env!("CARGO_MANIFEST_DIR")), PathBuf::from);
+    crate_dir.join("tests/fixtures/evaluator")
 }
 
 /// Loads a fixture safetensors file.
@@ -31,7 +35,8 @@ pub fn load(rel: &str) -> HashMap<String, Tensor> {
 /// Largest absolute element-wise difference.
 pub fn max_abs_diff(a: &Tensor, b: &Tensor) -> f32 {
     assert_eq!(a.dims(), b.dims());
-    (a - b)
+    let on_cpu = |t: &Tensor| t.to_device(&Device::Cpu).expect("to cpu");
+    (on_cpu(a) - on_cpu(b))
         .unwrap()
         .abs()
         .unwrap()
@@ -52,4 +57,20 @@ pub fn frame(t: &Tensor) -> RgbFrame {
 /// `inputs.json`: messages, rendered text and frame indices of every fixture input.
 pub fn spec() -> serde_json::Value {
     serde_json::from_str(&std::fs::read_to_string(fixtures().join("inputs.json")).unwrap()).unwrap()
+}
+
+/// The device the parity tests run on: the CPU, or `cuda:N` given in `PELICAN_TEST_DEVICE` to a
+/// CUDA build (tools/gpu/check.sh runs the same fixtures on a GPU this way). A value the build
+/// cannot open fails the test instead of falling back to the CPU.
+pub fn test_device() -> Device {
+    match std::env::var("PELICAN_TEST_DEVICE").as_deref() {
+        Err(_) | Ok("") | Ok("cpu") => Device::Cpu,
+        Ok(spec) => {
+            let ordinal = spec
+                .strip_prefix("cuda:")
+                .and_then(|n| n.parse().ok())
+                .unwrap_or_else(|| panic!("PELICAN_TEST_DEVICE={spec}: expected cpu or cuda:N"));
+            Device::new_cuda(ordinal).unwrap_or_else(|e| panic!("PELICAN_TEST_DEVICE={spec}: {e}"))
+        }
+    }
 }

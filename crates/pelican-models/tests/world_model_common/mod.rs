@@ -74,7 +74,8 @@ pub fn random_clip(b: usize, t_lat: usize, h: usize, w: usize, seed: u64) -> Cli
 }
 
 pub fn max_abs_diff(a: &Tensor, b: &Tensor) -> f32 {
-    max_abs(&(a - b).expect("sub"))
+    let on_cpu = |t: &Tensor| t.to_device(&Device::Cpu).expect("to cpu");
+    max_abs(&(on_cpu(a) - on_cpu(b)).expect("sub"))
 }
 
 /// Largest absolute value of an f32 tensor.
@@ -87,4 +88,20 @@ pub fn max_abs(t: &Tensor) -> f32 {
         .expect("max")
         .to_scalar::<f32>()
         .expect("scalar")
+}
+
+/// The device the parity tests run on: the CPU, or `cuda:N` given in `PELICAN_TEST_DEVICE` to a
+/// CUDA build (tools/gpu/check.sh runs the same fixtures on a GPU this way). A value the build
+/// cannot open fails the test instead of falling back to the CPU.
+pub fn test_device() -> Device {
+    match std::env::var("PELICAN_TEST_DEVICE").as_deref() {
+        Err(_) | Ok("") | Ok("cpu") => Device::Cpu,
+        Ok(spec) => {
+            let ordinal = spec
+                .strip_prefix("cuda:")
+                .and_then(|n| n.parse().ok())
+                .unwrap_or_else(|| panic!("PELICAN_TEST_DEVICE={spec}: expected cpu or cuda:N"));
+            Device::new_cuda(ordinal).unwrap_or_else(|e| panic!("PELICAN_TEST_DEVICE={spec}: {e}"))
+        }
+    }
 }
