@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # Reproduces every demo model in models/demo/ from a fresh clone on a 2-core CPU (not run in
 # CI). Each stage is resumable: rerunning the script skips finished work. Logs go to
-# models/demo/logs/. Seeds are fixed in the commands and in world_model_train.json.
+# models/demo/logs/ (appended to, so a resumed run's logs hold every invocation). Seeds are
+# fixed in the commands and in world_model_train.json.
 set -euo pipefail
 cd "$(dirname "$0")/../.."
 
@@ -40,7 +41,7 @@ stamp "1. episodes"
   #     tokenizer fitted on the episodes, then bidirectional flow matching, causal teacher
   #     forcing and 4-step ODE distillation (report Sec. 3.1 and 3.4).
   RAYON_NUM_THREADS=1 $BIN train world-model --config $OUT/world_model_train.json \
-    --episodes "$DATA/train" --out "$DATA/world_model" > "$LOGS/world_model.log" 2>&1
+    --episodes "$DATA/train" --out "$DATA/world_model" >> "$LOGS/world_model.log" 2>&1
   LAST=$(ls -d "$DATA"/world_model/*_ode_distillation)
   mkdir -p $OUT/world_model_dit
   cp "$LAST"/{config.json,model.safetensors,buffers.safetensors,tasks.json} $OUT/world_model_dit/
@@ -56,7 +57,7 @@ stamp "1. episodes"
   RAYON_NUM_THREADS=1 $BIN train evaluator --stage full --data "$DATA/train" \
     --val-data "$DATA/validation" --out $OUT/evaluator --steps 600 --seed 0 \
     --config $OUT/evaluator_full_train.json \
-    > "$LOGS/evaluator_full.log" 2>&1
+    >> "$LOGS/evaluator_full.log" 2>&1
   stamp "2b and 3 done"
 ) &
 side=$!
@@ -71,44 +72,49 @@ stamp "2. pixel world model"
 RAYON_NUM_THREADS=1 \
   $BIN train world-model --config $OUT/world_model_pixel_train.json \
     --episodes "$DATA/train_pixel" --out "$DATA/world_model_pixel" \
-    2>&1 | tee "$LOGS/world_model_pixel.log"
+    2>&1 | tee -a "$LOGS/world_model_pixel.log"
 #    Then 5,000 more steps in the same folder (a warm restart: peak 1e-3, cosine to 5 % at step
 #    10,000); the trainer resumes a folder with a larger step count, each step's randomness
 #    coming from the seed and the step number.
+stamp "2. pixel: continue"
 RAYON_NUM_THREADS=1 \
   $BIN train world-model --config $OUT/world_model_pixel_continue.json \
     --episodes "$DATA/train_pixel" --out "$DATA/world_model_pixel" \
-    2>&1 | tee "$LOGS/world_model_pixel_continue.log"
+    2>&1 | tee -a "$LOGS/world_model_pixel_continue.log"
 #    Then two fine-tuning stages of 5,000 steps, each from the previous weights (its own
 #    schedule: peak 1e-3, cosine to 5 %; fresh optimiser moments; a new seed, so new batches),
 #    each into its own folder: on pelican demo each raised the evaluator's AUROC on
 #    world-model video (models/demo/README.md).
+stamp "2. pixel: more"
 RAYON_NUM_THREADS=1 \
   $BIN train world-model --config $OUT/world_model_pixel_more.json \
     --episodes "$DATA/train_pixel" --init-from "$DATA/world_model_pixel" \
     --out "$DATA/world_model_pixel_more" \
-    2>&1 | tee "$LOGS/world_model_pixel_more.log"
+    2>&1 | tee -a "$LOGS/world_model_pixel_more.log"
+stamp "2. pixel: more2"
 RAYON_NUM_THREADS=1 \
   $BIN train world-model --config $OUT/world_model_pixel_more2.json \
     --episodes "$DATA/train_pixel" --init-from "$DATA/world_model_pixel_more" \
     --out "$DATA/world_model_pixel_more2" \
-    2>&1 | tee "$LOGS/world_model_pixel_more2.log"
+    2>&1 | tee -a "$LOGS/world_model_pixel_more2.log"
 #    Then 2,500 steps of two-step unrolls from those weights (each sample fed its own first
 #    prediction, gradients through both steps; seed 4): against the drift that compounds over
 #    a rollout, the cube fading during a carry.
+stamp "2. pixel: unroll"
 RAYON_NUM_THREADS=1 \
   $BIN train world-model --config $OUT/world_model_pixel_unroll.json \
     --episodes "$DATA/train_pixel" --init-from "$DATA/world_model_pixel_more2" \
     --out "$DATA/world_model_pixel_unroll" \
-    2>&1 | tee "$LOGS/world_model_pixel_unroll.log"
+    2>&1 | tee -a "$LOGS/world_model_pixel_unroll.log"
 #    Last, 2,500 more two-step unrolls with half of each batch drawn from contact transitions
 #    (at and two after a gripper opens or closes: grasps, near-misses, releases; peak 5e-4,
 #    seed 6): the moments that decide the outcome.
+stamp "2. pixel: unroll_contact"
 RAYON_NUM_THREADS=1 \
   $BIN train world-model --config $OUT/world_model_pixel_unroll_contact.json \
     --episodes "$DATA/train_pixel" --init-from "$DATA/world_model_pixel_unroll" \
     --out "$DATA/world_model_pixel_unroll_contact" \
-    2>&1 | tee "$LOGS/world_model_pixel_unroll_contact.log"
+    2>&1 | tee -a "$LOGS/world_model_pixel_unroll_contact.log"
 mkdir -p $OUT/world_model
 cp "$DATA"/world_model_pixel_unroll_contact/{config.json,model.safetensors,tasks.json} \
   $OUT/world_model/
