@@ -1,9 +1,10 @@
 #!/usr/bin/env bash
 # The GPU check (docs/gpu.md): runs on a GPU machine with no network and no Rust toolchain,
 # from the repository root, on the bundle tools/gpu/build.sh made beforehand
-# (target/gpu/bundle). Prints the figures; writes them under $OUT (default target/gpu/out).
+# (target/gpu/bundle.tar.xz, unpacked here into target/gpu/bundle, or the folder itself).
+# Prints the figures; writes them under $OUT (default target/gpu/out).
 #
-#   bash tools/gpu/check.sh [--device cuda:0] [--skip-demo]
+#   bash tools/gpu/check.sh [--device cuda:0] [--repeats 5] [--skip-demo]
 #
 # 1. the machine: GPU, driver, and the CUDA 12 libraries the bundle links (PyTorch's wheels
 #    install them; their folders go on LD_LIBRARY_PATH);
@@ -21,16 +22,25 @@ BUNDLE=${PELICAN_GPU_BUNDLE:-target/gpu/bundle}
 OUT=${OUT:-target/gpu/out}
 DEVICE=cuda:0
 DEMO=1
+REPEATS=5
 while [ $# -gt 0 ]; do
   case $1 in
     --device) DEVICE=$2; shift 2 ;;
     --skip-demo) DEMO=0; shift ;;
-    *) echo "unknown argument $1 (expected --device cuda:N, --skip-demo)" >&2; exit 2 ;;
+    --repeats) REPEATS=$2; shift 2 ;;
+    *) echo "unknown argument $1 (expected --device cuda:N, --repeats N, --skip-demo)" >&2; exit 2 ;;
   esac
 done
 mkdir -p "$OUT"
+ARCHIVE=${BUNDLE%/}.tar.xz
+if [ -f "$ARCHIVE" ] && { [ ! -x "$BUNDLE/bin/pelican" ] || [ "$ARCHIVE" -nt "$BUNDLE/bin/pelican" ]; }; then
+  rm -rf "$BUNDLE" && mkdir -p "$BUNDLE"
+  python3 -c 'import sys, tarfile; tarfile.open(sys.argv[1]).extractall(sys.argv[2])' \
+    "$ARCHIVE" "$BUNDLE" || { echo "cannot unpack $ARCHIVE" >&2; exit 2; }
+fi
+[ -x "$BUNDLE/bin/pelican" ] || { echo "no bundle at $BUNDLE: run tools/gpu/build.sh first" >&2; exit 2; }
+BUNDLE=$(cd "$BUNDLE" && pwd)
 BIN=$BUNDLE/bin
-[ -x "$BIN/pelican" ] || { echo "no bundle at $BUNDLE: run tools/gpu/build.sh first" >&2; exit 2; }
 status=0
 section() { echo; echo "== $*"; }
 
@@ -51,7 +61,7 @@ for root in roots:
 print(":".join(seen))
 EOF
 )
-export LD_LIBRARY_PATH=${LIBDIRS}${LD_LIBRARY_PATH:+:$LD_LIBRARY_PATH}
+export LD_LIBRARY_PATH=$BUNDLE/lib${LIBDIRS:+:$LIBDIRS}${LD_LIBRARY_PATH:+:$LD_LIBRARY_PATH}
 missing=$(for exe in "$BIN"/*; do ldd "$exe" | awk '/not found/ {print $1}'; done | sort -u)
 if [ -n "$missing" ]; then
   echo "libraries not found: $missing (searched the NVIDIA wheels of $(command -v python3) and the system)" >&2
@@ -70,9 +80,9 @@ done
 
 section "benchmark (Rust, $DEVICE and cpu)"
 ONLY=gemm,dit_train,pixel_train,dit_rollout,pixel_rollout
-"$BIN/side_by_side" --device "$DEVICE" --repo "$REPO" --repeats 5 --only $ONLY \
+"$BIN/side_by_side" --device "$DEVICE" --repo "$REPO" --repeats "$REPEATS" --only $ONLY \
   > "$OUT/bench_gpu.log" 2>&1 || { echo "benchmark on $DEVICE failed: $OUT/bench_gpu.log"; status=1; }
-"$BIN/side_by_side" --device cpu --repo "$REPO" --repeats 3 --only $ONLY \
+"$BIN/side_by_side" --device cpu --repo "$REPO" --repeats "$REPEATS" --only $ONLY \
   > "$OUT/bench_cpu.log" 2>&1 || { echo "benchmark on cpu failed: $OUT/bench_cpu.log"; status=1; }
 python3 - "$OUT" <<'EOF' || status=1
 import json, pathlib, sys

@@ -5,11 +5,17 @@
 //! n / fps exactly (time base 1/fps), so episodes appended one after another start at the
 //! `from_timestamp` the episodes metadata records.
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
+#[cfg(feature = "video")]
+use std::path::PathBuf;
 
+#[cfg(feature = "video")]
 use ffmpeg::format::Pixel;
+#[cfg(feature = "video")]
 use ffmpeg::software::scaling;
+#[cfg(feature = "video")]
 use ffmpeg::{Dictionary, Rational, codec, encoder};
+#[cfg(feature = "video")]
 use ffmpeg_next as ffmpeg;
 use image::RgbImage;
 
@@ -33,6 +39,7 @@ impl VideoCodec {
         }
     }
 
+    #[cfg(feature = "video")]
     fn encoder_name(self) -> &'static str {
         match self {
             VideoCodec::H264 => "libx264",
@@ -63,6 +70,7 @@ impl Default for EncodeOptions {
 }
 
 /// An MP4 being written.
+#[cfg(feature = "video")]
 pub struct VideoEncoder {
     path: PathBuf,
     key: String,
@@ -76,6 +84,7 @@ pub struct VideoEncoder {
     frames: i64,
 }
 
+#[cfg(feature = "video")]
 impl std::fmt::Debug for VideoEncoder {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.debug_struct("VideoEncoder")
@@ -85,6 +94,7 @@ impl std::fmt::Debug for VideoEncoder {
     }
 }
 
+#[cfg(feature = "video")]
 impl VideoEncoder {
     /// Creates `path` for `width` x `height` frames at `fps`.
     pub fn create(
@@ -251,5 +261,46 @@ impl VideoEncoder {
         self.output
             .write_trailer()
             .map_err(|e| self.err(format!("cannot write the trailer: {e}")))
+    }
+}
+
+/// Without the `video` feature no encoder can be made (it cannot exist, so its other methods
+/// are never reached); [`VideoEncoder::create`] says why.
+#[cfg(not(feature = "video"))]
+#[derive(Debug)]
+pub struct VideoEncoder {
+    never: std::convert::Infallible,
+}
+
+#[cfg(not(feature = "video"))]
+impl VideoEncoder {
+    /// Refuses: this build has no libav* (see [`super::video`]).
+    pub fn create(
+        path: &Path,
+        key: &str,
+        _width: u32,
+        _height: u32,
+        _fps: u32,
+        _options: EncodeOptions,
+    ) -> Result<Self> {
+        Err(LeRobotError::Invalid {
+            field: format!("video `{key}` ({})", path.display()),
+            reason: super::video::NO_VIDEO.to_string(),
+        })
+    }
+
+    /// Frames written so far.
+    pub fn frames(&self) -> i64 {
+        match self.never {}
+    }
+
+    /// Appends one frame.
+    pub fn push(&mut self, _image: &RgbImage) -> Result<()> {
+        match self.never {}
+    }
+
+    /// Flushes the encoder and writes the trailer.
+    pub fn finish(self) -> Result<()> {
+        match self.never {}
     }
 }

@@ -12,10 +12,14 @@
 //! libswscale's, bilinear.
 
 use std::path::Path;
+#[cfg(feature = "video")]
 use std::sync::OnceLock;
 
+#[cfg(feature = "video")]
 use ffmpeg::format::Pixel;
+#[cfg(feature = "video")]
 use ffmpeg::software::scaling;
+#[cfg(feature = "video")]
 use ffmpeg_next as ffmpeg;
 use image::RgbImage;
 
@@ -39,6 +43,7 @@ pub struct FrameQuery<'a> {
     pub size: Option<(u32, u32)>,
 }
 
+#[cfg(feature = "video")]
 pub(crate) fn init() -> std::result::Result<(), String> {
     static INIT: OnceLock<std::result::Result<(), String>> = OnceLock::new();
     INIT.get_or_init(|| {
@@ -50,6 +55,7 @@ pub(crate) fn init() -> std::result::Result<(), String> {
 }
 
 /// Decodes the frames of `query` from `path`, in the order of `query.timestamps`.
+#[cfg(feature = "video")]
 pub fn decode_frames(path: &Path, query: &FrameQuery<'_>) -> Result<Vec<RgbImage>> {
     let err = |reason: String| LeRobotError::Video {
         path: path.to_path_buf(),
@@ -173,6 +179,7 @@ pub fn decode_frames(path: &Path, query: &FrameQuery<'_>) -> Result<Vec<RgbImage
         .collect()
 }
 
+#[cfg(feature = "video")]
 fn to_rgb(
     frame: &ffmpeg::frame::Video,
     size: Option<(u32, u32)>,
@@ -206,4 +213,21 @@ fn to_rgb(
         out.extend_from_slice(&data[y * stride..y * stride + row]);
     }
     RgbImage::from_raw(w, h, out).ok_or_else(|| "frame buffer of the wrong size".to_string())
+}
+
+/// Why a build without the `video` feature (no system libav*: the GPU bundle of docs/gpu.md)
+/// refuses every video.
+#[cfg(not(feature = "video"))]
+pub(crate) const NO_VIDEO: &str = "this build reads and writes no video: pelican-data was built \
+     without its `video` feature (the system libav*)";
+
+/// Without the `video` feature no frame can be decoded; the error names the video and why.
+#[cfg(not(feature = "video"))]
+pub fn decode_frames(path: &Path, query: &FrameQuery<'_>) -> Result<Vec<RgbImage>> {
+    Err(LeRobotError::Video {
+        path: path.to_path_buf(),
+        episode: query.episode,
+        key: query.key.to_string(),
+        reason: NO_VIDEO.to_string(),
+    })
 }
