@@ -688,8 +688,8 @@ pub fn parse_duration(text: &str) -> Result<std::time::Duration, String> {
 /// apply, else `cpu` / `f32`.
 #[derive(Debug, Clone, Copy, Default, clap::Args)]
 pub struct BackendArgs {
-    /// Device of the model backends: `cpu`, `cuda:N` (a build with the `cuda` feature) or
-    /// `metal` (a build with `metal`). Default `cpu`.
+    /// Device of the model backends: `cpu`, `cuda:N` or `metal` (the last two in a build with
+    /// the `cuda` or `metal` feature). Default `cpu`.
     #[arg(long, value_name = "DEVICE", env = "PELICAN_DEVICE")]
     pub device: Option<pelican_engine::backend::DeviceSpec>,
     /// Precision of the model backends: `f32`, `bf16` or `f16` (the models run `f32`; the
