@@ -17,7 +17,7 @@ pub mod evaluator;
 
 pub mod mmap;
 
-#[cfg(feature = "world-model")]
+#[cfg(any(feature = "evaluator", feature = "world-model"))]
 pub mod ops;
 #[cfg(feature = "world-model")]
 pub mod pixel;

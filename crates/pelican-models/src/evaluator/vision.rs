@@ -34,8 +34,8 @@ impl Act {
 
     fn apply(self, x: &Tensor) -> candle_core::Result<Tensor> {
         match self {
-            Self::GeluTanh => x.gelu(),
-            Self::GeluErf => x.gelu_erf(),
+            Self::GeluTanh => crate::ops::fused::gelu_tanh(x),
+            Self::GeluErf => crate::ops::fused::gelu(x),
             Self::Silu => x.silu(),
         }
     }
@@ -203,7 +203,8 @@ impl PatchMerger {
         } else {
             self.norm.forward(x)?.reshape(((), self.merged_dim))?
         };
-        self.fc2.forward(&self.fc1.forward(&x)?.gelu_erf()?)
+        self.fc2
+            .forward(&crate::ops::fused::gelu(&self.fc1.forward(&x)?)?)
     }
 }
 

@@ -121,6 +121,110 @@ pub fn gelu(x: &Tensor) -> Result<Tensor> {
     }
 }
 
+/// tanh by a rational approximation (the odd 13/6 minimax form Eigen uses for f32, inputs
+/// clamped to +-7.9053, where tanh is 1 to f32 precision): max absolute error 1e-6 against the
+/// exact function (`tanh_f32_fast_is_within_its_stated_error`). Plain arithmetic, so the loops
+/// over it vectorise; libm's scalar `tanhf` (through `expm1f`) took 8 % of an evaluator forward
+/// when profiled (docs/benchmarks.md).
+#[inline(always)]
+pub fn tanh_f32_fast(x: f32) -> f32 {
+    #[allow(clippy::excessive_precision)]
+    const ALPHA: [f32; 7] = [
+        -2.76076847742355e-16,
+        2.00018790482477e-13,
+        -8.60467152213735e-11,
+        5.12229709037114e-08,
+        1.48572235717979e-05,
+        6.37261928875436e-04,
+        4.89352455891786e-03,
+    ];
+    #[allow(clippy::excessive_precision)]
+    const BETA: [f32; 4] = [
+        1.19825839466702e-06,
+        1.18534705686654e-04,
+        2.26843463243900e-03,
+        4.89352518554385e-03,
+    ];
+    #[allow(clippy::excessive_precision)]
+    let x = x.clamp(-7.905_311_107_635_498, 7.905_311_107_635_498);
+    let x2 = x * x;
+    let mut p = 0.0f32;
+    for a in ALPHA {
+        p = p * x2 + a;
+    }
+    let mut q = 0.0f32;
+    for b in BETA {
+        q = q * x2 + b;
+    }
+    x * p / q
+}
+
+/// sqrt(2 / pi), the scale inside the tanh form of GELU.
+const SQRT_2_OVER_PI: f32 = 0.797_884_6;
+/// The cubic coefficient of the tanh form of GELU.
+const GELU_CUBIC: f32 = 0.044_715;
+
+/// GELU in its tanh form (PyTorch's `gelu(approximate="tanh")`, Qwen3-VL's vision
+/// `gelu_pytorch_tanh`): `0.5 x (1 + tanh(sqrt(2/pi) (x + 0.044715 x^3)))`.
+#[derive(Debug, Clone, Copy)]
+struct GeluTanh;
+
+/// Derivative of [`GeluTanh`]: `0.5 (1 + t) + 0.5 x (1 - t^2) sqrt(2/pi) (1 + 3 0.044715 x^2)`.
+#[derive(Debug, Clone, Copy)]
+struct GeluTanhGrad;
+
+impl CustomOp1 for GeluTanh {
+    fn name(&self) -> &'static str {
+        "fused-gelu-tanh"
+    }
+
+    fn cpu_fwd(&self, storage: &CpuStorage, layout: &Layout) -> Result<(CpuStorage, Shape)> {
+        let x = contiguous_f32(storage, layout, self.name())?;
+        let y: Vec<f32> = x
+            .iter()
+            .map(|&v| {
+                let t = tanh_f32_fast(SQRT_2_OVER_PI * (v + GELU_CUBIC * v * v * v));
+                0.5 * v * (1.0 + t)
+            })
+            .collect();
+        Ok((CpuStorage::F32(y), layout.shape().clone()))
+    }
+
+    fn bwd(&self, arg: &Tensor, _res: &Tensor, grad_res: &Tensor) -> Result<Option<Tensor>> {
+        let d = arg.contiguous()?.apply_op1_no_bwd(&GeluTanhGrad)?;
+        Ok(Some(grad_res.mul(&d)?))
+    }
+}
+
+impl CustomOp1 for GeluTanhGrad {
+    fn name(&self) -> &'static str {
+        "fused-gelu-tanh-grad"
+    }
+
+    fn cpu_fwd(&self, storage: &CpuStorage, layout: &Layout) -> Result<(CpuStorage, Shape)> {
+        let x = contiguous_f32(storage, layout, self.name())?;
+        let y: Vec<f32> = x
+            .iter()
+            .map(|&v| {
+                let t = tanh_f32_fast(SQRT_2_OVER_PI * (v + GELU_CUBIC * v * v * v));
+                let du = SQRT_2_OVER_PI * (1.0 + 3.0 * GELU_CUBIC * v * v);
+                0.5 * (1.0 + t) + 0.5 * v * (1.0 - t * t) * du
+            })
+            .collect();
+        Ok((CpuStorage::F32(y), layout.shape().clone()))
+    }
+}
+
+/// GELU, tanh form. f32 on CPU runs the fused kernel; other dtypes and devices candle's
+/// composite `gelu` (the same formula, with its own backward).
+pub fn gelu_tanh(x: &Tensor) -> Result<Tensor> {
+    if fused_ok(x) {
+        x.contiguous()?.apply_op1(GeluTanh)
+    } else {
+        x.gelu()
+    }
+}
+
 fn contiguous_pair<'a>(
     s1: &'a CpuStorage,
     l1: &Layout,
@@ -351,6 +455,41 @@ mod tests {
         let dg = (a - b)?.abs()?.max(0)?.to_scalar::<f32>()?;
         // candle's composite uses 0.398942 for 1/sqrt(2 pi): agreement to ~1e-6 relative.
         assert!(dg < 1e-5, "gradient mismatch {dg}");
+        Ok(())
+    }
+
+    #[test]
+    fn tanh_f32_fast_is_within_its_stated_error() {
+        let mut worst = 0f64;
+        for i in -20_000..=20_000 {
+            let x = i as f32 / 1_000.0;
+            worst = worst.max((f64::from(tanh_f32_fast(x)) - f64::from(x).tanh()).abs());
+        }
+        assert!(worst < 1e-6, "max |tanh error| {worst}");
+        assert!(worst > 0.0, "compared against itself");
+        assert_eq!(tanh_f32_fast(0.0), 0.0);
+        assert_eq!(tanh_f32_fast(-0.7), -tanh_f32_fast(0.7));
+        assert!((tanh_f32_fast(30.0) - 1.0).abs() < 1e-6);
+    }
+
+    /// The fused tanh GELU against candle's composite (libm tanh), value and gradient, from
+    /// -10 to 10 (past both ends of the clamp).
+    #[test]
+    fn fused_gelu_tanh_matches_composite_in_value_and_gradient() -> Result<()> {
+        let data: Vec<f32> = (0..801).map(|i| (i as f32 - 400.0) / 40.0).collect();
+        let x = Var::from_vec(data, 801, &Device::Cpu)?;
+        let fused = gelu_tanh(x.as_tensor())?;
+        let composite = x.as_tensor().gelu()?;
+        let dv = (&fused - &composite)?.abs()?.max(0)?.to_scalar::<f32>()?;
+        assert!(dv < 1e-5, "value mismatch {dv}");
+        let w = Tensor::arange(0f32, 801.0, &Device::Cpu)?.affine(0.005, -2.0)?;
+        let g_fused = (fused * &w)?.sum_all()?.backward()?;
+        let g_comp = (composite * &w)?.sum_all()?.backward()?;
+        let a = g_fused.get(x.as_tensor()).expect("fused grad");
+        let b = g_comp.get(x.as_tensor()).expect("composite grad");
+        let dg = (a - b)?.abs()?.max(0)?.to_scalar::<f32>()?;
+        assert!(dg < 1e-5, "gradient mismatch {dg}");
+        assert!(a.abs()?.sum_all()?.to_scalar::<f32>()? > 1.0);
         Ok(())
     }
 
