@@ -65,6 +65,19 @@ pub fn erf_f32_fast(x: f32) -> f32 {
     x * p / q
 }
 
+/// `f` applied to every element of a contiguous f32 tensor (the body of the elementwise
+/// kernels below; a plain loop over plain arithmetic, so it vectorises).
+fn elementwise(
+    storage: &CpuStorage,
+    layout: &Layout,
+    op: &str,
+    f: impl Fn(f32) -> f32,
+) -> Result<(CpuStorage, Shape)> {
+    let x = contiguous_f32(storage, layout, op)?;
+    let y: Vec<f32> = x.iter().map(|&v| f(v)).collect();
+    Ok((CpuStorage::F32(y), layout.shape().clone()))
+}
+
 /// GELU with the exact erf form, `0.5 x (1 + erf(x / sqrt 2))` (erf by [`erf_f32_fast`]).
 #[derive(Debug, Clone, Copy)]
 struct GeluErf;
@@ -79,12 +92,9 @@ impl CustomOp1 for GeluErf {
     }
 
     fn cpu_fwd(&self, storage: &CpuStorage, layout: &Layout) -> Result<(CpuStorage, Shape)> {
-        let x = contiguous_f32(storage, layout, self.name())?;
-        let y: Vec<f32> = x
-            .iter()
-            .map(|&v| 0.5 * v * (1.0 + erf_f32_fast(v * INV_SQRT_2)))
-            .collect();
-        Ok((CpuStorage::F32(y), layout.shape().clone()))
+        elementwise(storage, layout, self.name(), |v| {
+            0.5 * v * (1.0 + erf_f32_fast(v * INV_SQRT_2))
+        })
     }
 
     fn bwd(&self, arg: &Tensor, _res: &Tensor, grad_res: &Tensor) -> Result<Option<Tensor>> {
@@ -99,15 +109,10 @@ impl CustomOp1 for GeluErfGrad {
     }
 
     fn cpu_fwd(&self, storage: &CpuStorage, layout: &Layout) -> Result<(CpuStorage, Shape)> {
-        let x = contiguous_f32(storage, layout, self.name())?;
-        let y: Vec<f32> = x
-            .iter()
-            .map(|&v| {
-                let cdf = 0.5 * (1.0 + erf_f32_fast(v * INV_SQRT_2));
-                cdf + v * INV_SQRT_2PI * (-0.5 * v * v).exp()
-            })
-            .collect();
-        Ok((CpuStorage::F32(y), layout.shape().clone()))
+        elementwise(storage, layout, self.name(), |v| {
+            let cdf = 0.5 * (1.0 + erf_f32_fast(v * INV_SQRT_2));
+            cdf + v * INV_SQRT_2PI * (-0.5 * v * v).exp()
+        })
     }
 }
 
@@ -179,15 +184,10 @@ impl CustomOp1 for GeluTanh {
     }
 
     fn cpu_fwd(&self, storage: &CpuStorage, layout: &Layout) -> Result<(CpuStorage, Shape)> {
-        let x = contiguous_f32(storage, layout, self.name())?;
-        let y: Vec<f32> = x
-            .iter()
-            .map(|&v| {
-                let t = tanh_f32_fast(SQRT_2_OVER_PI * (v + GELU_CUBIC * v * v * v));
-                0.5 * v * (1.0 + t)
-            })
-            .collect();
-        Ok((CpuStorage::F32(y), layout.shape().clone()))
+        elementwise(storage, layout, self.name(), |v| {
+            let t = tanh_f32_fast(SQRT_2_OVER_PI * (v + GELU_CUBIC * v * v * v));
+            0.5 * v * (1.0 + t)
+        })
     }
 
     fn bwd(&self, arg: &Tensor, _res: &Tensor, grad_res: &Tensor) -> Result<Option<Tensor>> {
@@ -202,16 +202,11 @@ impl CustomOp1 for GeluTanhGrad {
     }
 
     fn cpu_fwd(&self, storage: &CpuStorage, layout: &Layout) -> Result<(CpuStorage, Shape)> {
-        let x = contiguous_f32(storage, layout, self.name())?;
-        let y: Vec<f32> = x
-            .iter()
-            .map(|&v| {
-                let t = tanh_f32_fast(SQRT_2_OVER_PI * (v + GELU_CUBIC * v * v * v));
-                let du = SQRT_2_OVER_PI * (1.0 + 3.0 * GELU_CUBIC * v * v);
-                0.5 * (1.0 + t) + 0.5 * v * (1.0 - t * t) * du
-            })
-            .collect();
-        Ok((CpuStorage::F32(y), layout.shape().clone()))
+        elementwise(storage, layout, self.name(), |v| {
+            let t = tanh_f32_fast(SQRT_2_OVER_PI * (v + GELU_CUBIC * v * v * v));
+            let du = SQRT_2_OVER_PI * (1.0 + 3.0 * GELU_CUBIC * v * v);
+            0.5 * (1.0 + t) + 0.5 * v * (1.0 - t * t) * du
+        })
     }
 }
 
@@ -439,23 +434,36 @@ mod tests {
         assert_eq!(erf_f32_fast(-1.5), -erf_f32_fast(1.5));
     }
 
-    #[test]
-    fn fused_gelu_matches_composite_in_value_and_gradient() -> Result<()> {
-        let data: Vec<f32> = (0..401).map(|i| (i as f32 - 200.0) / 40.0).collect();
-        let x = Var::from_vec(data, 401, &Device::Cpu)?;
-        let fused = gelu(x.as_tensor())?;
-        let composite = x.as_tensor().gelu_erf()?;
-        let dv = (&fused - &composite)?.abs()?.max(0)?.to_scalar::<f32>()?;
-        assert!(dv < 1e-6, "value mismatch {dv}");
-        let w = Tensor::arange(0f32, 401.0, &Device::Cpu)?.affine(0.01, -2.0)?;
-        let g_fused = (fused * &w)?.sum_all()?.backward()?;
-        let g_comp = (composite * &w)?.sum_all()?.backward()?;
+    /// `fused` against `composite` on `n` points from `-half` to `half` (value bound
+    /// `value_tol`, gradient of a weighted sum 1e-5), with a gradient that is not zero.
+    fn check_activation(
+        fused: impl Fn(&Tensor) -> Result<Tensor>,
+        composite: impl Fn(&Tensor) -> Result<Tensor>,
+        n: usize,
+        half: f32,
+        value_tol: f32,
+    ) -> Result<()> {
+        let step = 2.0 * half / (n - 1) as f32;
+        let data: Vec<f32> = (0..n).map(|i| i as f32 * step - half).collect();
+        let x = Var::from_vec(data, n, &Device::Cpu)?;
+        let (f, c) = (fused(x.as_tensor())?, composite(x.as_tensor())?);
+        let dv = (&f - &c)?.abs()?.max(0)?.to_scalar::<f32>()?;
+        assert!(dv < value_tol, "value mismatch {dv}");
+        let w = Tensor::arange(0f32, n as f32, &Device::Cpu)?.affine(4.0 / n as f64, -2.0)?;
+        let g_fused = (f * &w)?.sum_all()?.backward()?;
+        let g_comp = (c * &w)?.sum_all()?.backward()?;
         let a = g_fused.get(x.as_tensor()).expect("fused grad");
         let b = g_comp.get(x.as_tensor()).expect("composite grad");
         let dg = (a - b)?.abs()?.max(0)?.to_scalar::<f32>()?;
-        // candle's composite uses 0.398942 for 1/sqrt(2 pi): agreement to ~1e-6 relative.
         assert!(dg < 1e-5, "gradient mismatch {dg}");
+        assert!(a.abs()?.sum_all()?.to_scalar::<f32>()? > 1.0);
         Ok(())
+    }
+
+    /// candle's composite uses 0.398942 for 1/sqrt(2 pi): agreement to ~1e-6 relative.
+    #[test]
+    fn fused_gelu_matches_composite_in_value_and_gradient() -> Result<()> {
+        check_activation(gelu, |x| x.gelu_erf(), 401, 5.0, 1e-6)
     }
 
     #[test]
@@ -476,21 +484,7 @@ mod tests {
     /// -10 to 10 (past both ends of the clamp).
     #[test]
     fn fused_gelu_tanh_matches_composite_in_value_and_gradient() -> Result<()> {
-        let data: Vec<f32> = (0..801).map(|i| (i as f32 - 400.0) / 40.0).collect();
-        let x = Var::from_vec(data, 801, &Device::Cpu)?;
-        let fused = gelu_tanh(x.as_tensor())?;
-        let composite = x.as_tensor().gelu()?;
-        let dv = (&fused - &composite)?.abs()?.max(0)?.to_scalar::<f32>()?;
-        assert!(dv < 1e-5, "value mismatch {dv}");
-        let w = Tensor::arange(0f32, 801.0, &Device::Cpu)?.affine(0.005, -2.0)?;
-        let g_fused = (fused * &w)?.sum_all()?.backward()?;
-        let g_comp = (composite * &w)?.sum_all()?.backward()?;
-        let a = g_fused.get(x.as_tensor()).expect("fused grad");
-        let b = g_comp.get(x.as_tensor()).expect("composite grad");
-        let dg = (a - b)?.abs()?.max(0)?.to_scalar::<f32>()?;
-        assert!(dg < 1e-5, "gradient mismatch {dg}");
-        assert!(a.abs()?.sum_all()?.to_scalar::<f32>()? > 1.0);
-        Ok(())
+        check_activation(gelu_tanh, |x| x.gelu(), 801, 10.0, 1e-5)
     }
 
     fn check_against_composite(
