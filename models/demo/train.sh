@@ -63,58 +63,42 @@ stamp "1. episodes"
 side=$!
 trap 'rc=$?; pkill -P "$side" 2>/dev/null || true; stamp "invocation end (exit $rc)"' EXIT
 
-stamp "2. pixel world model"
+# One run of the pixel chain on one thread: config $OUT/world_model_pixel_$1.json into
+# $DATA/$2, from the weights in $DATA/$3 when given; its output appended to the run's log.
+pixel_run() {
+  local config=$1 out=$2 init=${3:-} log=world_model_pixel_$1
+  [ "$config" = train ] && log=world_model_pixel
+  stamp "2. pixel: $config"
+  RAYON_NUM_THREADS=1 \
+    $BIN train world-model --config "$OUT/world_model_pixel_$config.json" \
+      --episodes "$DATA/train_pixel" ${init:+--init-from "$DATA/$init"} --out "$DATA/$out" \
+      2>&1 | tee -a "$LOGS/$log.log"
+}
+
 # 2. The embedded default world model: the pixel-space convolutional backbone (one-step
 #    regression weighted on changing pixels, noise on the conditioning frame; see
 #    docs/ARCHITECTURE.md). One thread measured fastest on 2 cores; the binary keeps glibc
 #    from returning and re-faulting the large activation buffers every step itself
 #    (crates/pelican-cli/src/allocator.rs).
-RAYON_NUM_THREADS=1 \
-  $BIN train world-model --config $OUT/world_model_pixel_train.json \
-    --episodes "$DATA/train_pixel" --out "$DATA/world_model_pixel" \
-    2>&1 | tee -a "$LOGS/world_model_pixel.log"
+pixel_run train world_model_pixel
 #    Then 5,000 more steps in the same folder (a warm restart: peak 1e-3, cosine to 5 % at step
 #    10,000); the trainer resumes a folder with a larger step count, each step's randomness
 #    coming from the seed and the step number.
-stamp "2. pixel: continue"
-RAYON_NUM_THREADS=1 \
-  $BIN train world-model --config $OUT/world_model_pixel_continue.json \
-    --episodes "$DATA/train_pixel" --out "$DATA/world_model_pixel" \
-    2>&1 | tee -a "$LOGS/world_model_pixel_continue.log"
+pixel_run continue world_model_pixel
 #    Then two fine-tuning stages of 5,000 steps, each from the previous weights (its own
 #    schedule: peak 1e-3, cosine to 5 %; fresh optimiser moments; a new seed, so new batches),
 #    each into its own folder: on pelican demo each raised the evaluator's AUROC on
 #    world-model video (models/demo/README.md).
-stamp "2. pixel: more"
-RAYON_NUM_THREADS=1 \
-  $BIN train world-model --config $OUT/world_model_pixel_more.json \
-    --episodes "$DATA/train_pixel" --init-from "$DATA/world_model_pixel" \
-    --out "$DATA/world_model_pixel_more" \
-    2>&1 | tee -a "$LOGS/world_model_pixel_more.log"
-stamp "2. pixel: more2"
-RAYON_NUM_THREADS=1 \
-  $BIN train world-model --config $OUT/world_model_pixel_more2.json \
-    --episodes "$DATA/train_pixel" --init-from "$DATA/world_model_pixel_more" \
-    --out "$DATA/world_model_pixel_more2" \
-    2>&1 | tee -a "$LOGS/world_model_pixel_more2.log"
+pixel_run more world_model_pixel_more world_model_pixel
+pixel_run more2 world_model_pixel_more2 world_model_pixel_more
 #    Then 2,500 steps of two-step unrolls from those weights (each sample fed its own first
 #    prediction, gradients through both steps; seed 4): against the drift that compounds over
 #    a rollout, the cube fading during a carry.
-stamp "2. pixel: unroll"
-RAYON_NUM_THREADS=1 \
-  $BIN train world-model --config $OUT/world_model_pixel_unroll.json \
-    --episodes "$DATA/train_pixel" --init-from "$DATA/world_model_pixel_more2" \
-    --out "$DATA/world_model_pixel_unroll" \
-    2>&1 | tee -a "$LOGS/world_model_pixel_unroll.log"
+pixel_run unroll world_model_pixel_unroll world_model_pixel_more2
 #    Last, 2,500 more two-step unrolls with half of each batch drawn from contact transitions
 #    (at and two after a gripper opens or closes: grasps, near-misses, releases; peak 5e-4,
 #    seed 6): the moments that decide the outcome.
-stamp "2. pixel: unroll_contact"
-RAYON_NUM_THREADS=1 \
-  $BIN train world-model --config $OUT/world_model_pixel_unroll_contact.json \
-    --episodes "$DATA/train_pixel" --init-from "$DATA/world_model_pixel_unroll" \
-    --out "$DATA/world_model_pixel_unroll_contact" \
-    2>&1 | tee -a "$LOGS/world_model_pixel_unroll_contact.log"
+pixel_run unroll_contact world_model_pixel_unroll_contact world_model_pixel_unroll
 mkdir -p $OUT/world_model
 cp "$DATA"/world_model_pixel_unroll_contact/{config.json,model.safetensors,tasks.json} \
   $OUT/world_model/

@@ -37,6 +37,9 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde_json::{Value, json};
 
+#[path = "../../pelican-models/tests/support/device.rs"]
+mod device;
+
 type Res<T> = Result<T, Box<dyn std::error::Error>>;
 
 /// RGB frames per clip of the simulator (17 at 64 x 64: 5 latent frames of 8 x 8).
@@ -379,13 +382,7 @@ fn evaluator(dir: &Path, repeats: usize, dev: &Device) -> Res<Value> {
 
 fn main() -> Res<()> {
     let a = args();
-    let dev = match a.device.as_str() {
-        "cpu" => Device::Cpu,
-        spec => match spec.strip_prefix("cuda:").and_then(|n| n.parse().ok()) {
-            Some(ordinal) => Device::new_cuda(ordinal)?,
-            None => return Err(format!("--device {spec}: expected cpu or cuda:N").into()),
-        },
-    };
+    let dev = device::parse_device(&a.device).map_err(|e| format!("--device {e}"))?;
     let mut out = serde_json::Map::new();
     out.insert(
         "threads".into(),

@@ -116,10 +116,10 @@ impl CustomOp1 for GeluErfGrad {
     }
 }
 
-/// Exact (erf) GELU. f32 inputs use the fused kernel; other dtypes fall back to candle's
-/// composite `gelu_erf` (which also has a backward).
+/// Exact (erf) GELU. f32 on CPU uses the fused kernel; other dtypes and devices fall back to
+/// candle's composite `gelu_erf` (which also has a backward).
 pub fn gelu(x: &Tensor) -> Result<Tensor> {
-    if x.dtype() == DType::F32 && x.device().is_cpu() {
+    if fused_ok(x) {
         x.contiguous()?.apply_op1(GeluErf)
     } else {
         x.gelu_erf()
